@@ -1,0 +1,109 @@
+"""Command line: ``diar-sim generate | reference-score | inspect``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from .mazes import MAZES
+
+
+def _generate(args) -> int:
+    from .generate import generate
+
+    res = generate(
+        args.out,
+        maze=args.maze,
+        steps=args.steps,
+        seed=args.seed,
+        noise=args.noise,
+        chunk_size=args.chunk_size,
+        progress=not args.no_progress,
+        force=args.force,
+        stop_after_chunks=args.stop_after_chunks,
+    )
+    if not res["complete"]:
+        print(f"stopped after step {res['t']} (rerun the same command to resume)")
+    return 0
+
+
+def _reference_score(args) -> int:
+    from .envs import reference_score
+
+    r = reference_score(args.maze, episodes=args.episodes, seed=args.seed, policy=args.policy, replan=args.replan)
+    if args.json:
+        print(json.dumps(r))
+        return 0
+    label = args.policy + (" (re-plans every episode)" if args.replan else "")
+    if args.policy == "controller" and not args.replan:
+        label += " (D4RL script: one plan kept over all episodes)"
+    print(
+        f"{r['env_id']} {label}: {r['episodes']} episodes, seed {r['seed']}: "
+        f"mean return {r['mean_return']:.2f} (std {r['std_return']:.2f}), "
+        f"normalized score {r['normalized_score']:.1f} "
+        f"(D4RL ref min {r['ref_min_score']}, max {r['ref_max_score']}); {r['steps_per_s']:.0f} steps/s"
+    )
+    return 0
+
+
+def _inspect(args) -> int:
+    import h5py
+    import numpy as np
+
+    with h5py.File(args.file, "r") as f:
+        def show(name, obj):
+            if isinstance(obj, h5py.Dataset):
+                print(f"  {name:14s} {str(obj.shape):14s} {obj.dtype}")
+
+        f.visititems(show)
+        for k, v in f.attrs.items():
+            print(f"  @{k} = {v.tolist() if hasattr(v, 'tolist') else v}")
+        o = f["observations"][:]
+        print(f"  obs min {np.round(o.min(0), 3)} max {np.round(o.max(0), 3)}; "
+              f"timeouts {int(f['timeouts'][:].sum())}, terminals {int(f['terminals'][:].sum())}, "
+              f"reward sum {float(f['rewards'][:].sum()):.0f}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="diar-sim", description=__doc__)
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    g = sub.add_parser("generate", help="generate (or resume) a D4RL-style maze2d dataset")
+    g.add_argument("--maze", choices=sorted(MAZES), required=True)
+    g.add_argument("--steps", type=int, default=None,
+                   help="number of steps (default: D4RL's size, 1M / 2M / 4M)")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--out", required=True, help="output .hdf5 file")
+    g.add_argument("--noise", type=float, default=0.5, help="action noise std (D4RL --noisy: 0.5)")
+    g.add_argument("--chunk-size", type=int, default=100_000,
+                   help="steps per resumable chunk (part of the run's identity: keep it when resuming)")
+    g.add_argument("--force", action="store_true", help="discard any partial or finished output and start over")
+    g.add_argument("--no-progress", action="store_true", help="no progress bar")
+    g.add_argument("--stop-after-chunks", type=int, default=None, help=argparse.SUPPRESS)
+    g.set_defaults(func=_generate)
+
+    r = sub.add_parser("reference-score", help="score D4RL's reference controller in the evaluation env")
+    r.add_argument("--maze", choices=sorted(MAZES), required=True)
+    r.add_argument("--episodes", type=int, default=100)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--policy", choices=["controller", "random"], default="controller")
+    r.add_argument("--replan", action="store_true",
+                   help="re-plan at every reset (D4RL's script did not; see README)")
+    r.add_argument("--json", action="store_true", help="print the result as JSON")
+    r.set_defaults(func=_reference_score)
+
+    i = sub.add_parser("inspect", help="summarise a generated file")
+    i.add_argument("file")
+    i.set_defaults(func=_inspect)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,284 @@
+//! The bundle manifest (`manifest.json`) and its consistency checks.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::diffusion::{SamplerConfig, ScheduleConfig};
+use crate::error::BundleError;
+use crate::models::{DenoiserConfig, PriorTransformerConfig, QConfig, SkillConfig, ValueConfig};
+
+/// The manifest format this build reads and writes.
+pub const FORMAT_VERSION: u32 = 1;
+/// File name of the manifest inside a bundle directory.
+pub const MANIFEST_FILE: &str = "manifest.json";
+
+/// One network's weights and configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NetworkEntry<C> {
+    /// File name inside the bundle directory (no path separators).
+    pub file: String,
+    /// Lower-case hex SHA-256 of the file (filled in by [`super::save_bundle`]).
+    #[serde(default)]
+    pub sha256: String,
+    /// The network's configuration.
+    pub config: C,
+}
+
+/// All networks of a bundle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Networks {
+    /// β-VAE skill model.
+    pub skill: NetworkEntry<SkillConfig>,
+    /// Latent diffusion denoiser.
+    pub denoiser: NetworkEntry<DenoiserConfig>,
+    /// Twin Q.
+    pub q: NetworkEntry<QConfig>,
+    /// V.
+    pub value: NetworkEntry<ValueConfig>,
+    /// The VAE's transformer diffusion prior (training only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub prior: Option<NetworkEntry<PriorTransformerConfig>>,
+}
+
+/// Default planner settings shipped with a bundle (per-episode options override them).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PlannerDefaults {
+    /// Latents sampled per plan (paper: 500).
+    pub num_samples: usize,
+    /// Sampler used for plans.
+    pub sampler: SamplerConfig,
+    /// Classifier-free guidance weight.
+    pub guidance_weight: f64,
+}
+
+impl Default for PlannerDefaults {
+    fn default() -> Self {
+        Self { num_samples: 500, sampler: SamplerConfig::default(), guidance_weight: 0.0 }
+    }
+}
+
+/// Normalisation statistics. The networks see `(obs − obs_mean) / obs_std` and emit normalised
+/// actions, de-normalised as `act_mean + act_std · a`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Normalization {
+    /// Per-dimension observation mean, length obs_dim.
+    pub obs_mean: Vec<f32>,
+    /// Per-dimension observation std (> 0), length obs_dim.
+    pub obs_std: Vec<f32>,
+    /// Per-dimension action mean, length act_dim.
+    pub act_mean: Vec<f32>,
+    /// Per-dimension action std (> 0), length act_dim.
+    pub act_std: Vec<f32>,
+}
+
+impl Normalization {
+    /// The identity normalisation.
+    pub fn identity(obs_dim: usize, act_dim: usize) -> Self {
+        Self {
+            obs_mean: vec![0.0; obs_dim],
+            obs_std: vec![1.0; obs_dim],
+            act_mean: vec![0.0; act_dim],
+            act_std: vec![1.0; act_dim],
+        }
+    }
+}
+
+/// Where the training data came from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default)]
+pub struct DatasetInfo {
+    /// Dataset name, e.g. `maze2d-umaze-v1`.
+    pub name: String,
+    /// Number of transitions.
+    pub transitions: u64,
+    /// SHA-256 of the dataset file, when known.
+    pub sha256: Option<String>,
+}
+
+/// How the bundle was produced.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default)]
+pub struct Provenance {
+    /// Tool and version that wrote the bundle.
+    pub created_by: String,
+    /// Creation time (RFC 3339), when known.
+    pub created_at: Option<String>,
+    /// Source revision, when known.
+    pub git_commit: Option<String>,
+    /// Free-form notes (e.g. "short training run, not the paper's budget").
+    pub notes: String,
+    /// The resolved training configuration and per-stage summaries.
+    pub training: serde_json::Value,
+}
+
+/// The bundle manifest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// Format version; must equal [`FORMAT_VERSION`].
+    pub format_version: u32,
+    /// Model name (`[A-Za-z0-9._-]+`), e.g. `maze2d-umaze`.
+    pub name: String,
+    /// Model version string.
+    pub version: String,
+    /// Observation width.
+    pub obs_dim: usize,
+    /// Action width.
+    pub act_dim: usize,
+    /// Skill horizon H (steps per latent).
+    pub horizon: usize,
+    /// Latent width.
+    pub latent_dim: usize,
+    /// The networks.
+    pub networks: Networks,
+    /// Diffusion schedule the denoiser was trained with.
+    pub diffusion: ScheduleConfig,
+    /// Default planner settings.
+    #[serde(default)]
+    pub planner: PlannerDefaults,
+    /// Normalisation statistics.
+    pub normalization: Normalization,
+    /// Lower action bound per dimension (after de-normalisation).
+    pub action_low: Vec<f32>,
+    /// Upper action bound per dimension.
+    pub action_high: Vec<f32>,
+    /// Training data.
+    #[serde(default)]
+    pub dataset: DatasetInfo,
+    /// Provenance.
+    #[serde(default)]
+    pub provenance: Provenance,
+}
+
+impl Manifest {
+    /// Checks the manifest's internal consistency and that every network lists a SHA-256;
+    /// `path` names the file in errors.
+    pub fn validate(&self, path: &Path) -> Result<(), BundleError> {
+        self.validate_structure(path)?;
+        let n = &self.networks;
+        let mut hashes = vec![
+            ("networks.skill.sha256", &n.skill.sha256),
+            ("networks.denoiser.sha256", &n.denoiser.sha256),
+            ("networks.q.sha256", &n.q.sha256),
+            ("networks.value.sha256", &n.value.sha256),
+        ];
+        if let Some(p) = &n.prior {
+            hashes.push(("networks.prior.sha256", &p.sha256));
+        }
+        for (field, h) in hashes {
+            if h.len() != 64 || !h.chars().all(|c| c.is_ascii_hexdigit()) {
+                return Err(BundleError::Invalid {
+                    path: path.to_path_buf(),
+                    field: field.into(),
+                    reason: format!("must be a 64-digit hex SHA-256, got {h:?}"),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Checks everything [`Manifest::validate`] does except the presence of hashes (used before
+    /// the weights are written).
+    pub fn validate_structure(&self, path: &Path) -> Result<(), BundleError> {
+        let bad = |field: &str, reason: String| BundleError::Invalid {
+            path: path.to_path_buf(),
+            field: field.to_string(),
+            reason,
+        };
+        if self.format_version != FORMAT_VERSION {
+            return Err(BundleError::UnsupportedFormat {
+                path: path.to_path_buf(),
+                found: self.format_version,
+                supported: FORMAT_VERSION,
+            });
+        }
+        if self.name.is_empty()
+            || self.name.len() > 128
+            || !self.name.chars().all(|c| c.is_ascii_alphanumeric() || "._-".contains(c))
+        {
+            return Err(bad("name", format!("must match [A-Za-z0-9._-]{{1,128}}, got {:?}", self.name)));
+        }
+        for (field, v) in [("obs_dim", self.obs_dim), ("act_dim", self.act_dim), ("horizon", self.horizon), ("latent_dim", self.latent_dim)] {
+            if v == 0 || v > 4096 {
+                return Err(bad(field, format!("must be in 1..=4096, got {v}")));
+            }
+        }
+        let n = &self.networks;
+        let checks: [(&str, usize, usize); 9] = [
+            ("networks.skill.config.obs_dim", n.skill.config.obs_dim, self.obs_dim),
+            ("networks.skill.config.act_dim", n.skill.config.act_dim, self.act_dim),
+            ("networks.skill.config.latent_dim", n.skill.config.latent_dim, self.latent_dim),
+            ("networks.skill.config.horizon", n.skill.config.horizon, self.horizon),
+            ("networks.denoiser.config.obs_dim", n.denoiser.config.obs_dim, self.obs_dim),
+            ("networks.denoiser.config.latent_dim", n.denoiser.config.latent_dim, self.latent_dim),
+            ("networks.q.config.obs_dim", n.q.config.obs_dim, self.obs_dim),
+            ("networks.q.config.latent_dim", n.q.config.latent_dim, self.latent_dim),
+            ("networks.value.config.obs_dim", n.value.config.obs_dim, self.obs_dim),
+        ];
+        for (field, got, want) in checks {
+            if got != want {
+                return Err(bad(field, format!("is {got}, the manifest says {want}")));
+            }
+        }
+        if let Some(p) = &n.prior {
+            if p.config.obs_dim != self.obs_dim || p.config.latent_dim != self.latent_dim {
+                return Err(bad("networks.prior.config", "obs_dim/latent_dim disagree with the manifest".into()));
+            }
+        }
+        let mut files = vec![
+            ("networks.skill.file", &n.skill.file),
+            ("networks.denoiser.file", &n.denoiser.file),
+            ("networks.q.file", &n.q.file),
+            ("networks.value.file", &n.value.file),
+        ];
+        if let Some(p) = &n.prior {
+            files.push(("networks.prior.file", &p.file));
+        }
+        for (i, (field, file)) in files.iter().enumerate() {
+            let plain = !file.is_empty()
+                && !file.starts_with('.')
+                && file.chars().all(|c| c.is_ascii_alphanumeric() || "._-".contains(c));
+            if !plain {
+                return Err(bad(field, format!("must be a plain file name, got {file:?}")));
+            }
+            if files[..i].iter().any(|(_, f)| f == file) {
+                return Err(bad(field, format!("{file:?} is used by two networks")));
+            }
+        }
+        if self.diffusion.steps < 2 || self.diffusion.steps > 10_000 {
+            return Err(bad("diffusion.steps", format!("must be in 2..=10000, got {}", self.diffusion.steps)));
+        }
+        let norm = &self.normalization;
+        for (field, v, len) in [
+            ("normalization.obs_mean", &norm.obs_mean, self.obs_dim),
+            ("normalization.obs_std", &norm.obs_std, self.obs_dim),
+            ("normalization.act_mean", &norm.act_mean, self.act_dim),
+            ("normalization.act_std", &norm.act_std, self.act_dim),
+            ("action_low", &self.action_low, self.act_dim),
+            ("action_high", &self.action_high, self.act_dim),
+        ] {
+            if v.len() != len {
+                return Err(bad(field, format!("has length {}, expected {len}", v.len())));
+            }
+            if v.iter().any(|x| !x.is_finite()) {
+                return Err(bad(field, "holds a non-finite value".into()));
+            }
+        }
+        for (field, v) in [("normalization.obs_std", &norm.obs_std), ("normalization.act_std", &norm.act_std)] {
+            if v.iter().any(|&x| x <= 0.0) {
+                return Err(bad(field, "must be strictly positive".into()));
+            }
+        }
+        if self.action_low.iter().zip(&self.action_high).any(|(l, h)| l >= h) {
+            return Err(bad("action_low", "every lower bound must be below its upper bound".into()));
+        }
+        if self.planner.num_samples == 0 || self.planner.num_samples > 100_000 {
+            return Err(bad("planner.num_samples", format!("must be in 1..=100000, got {}", self.planner.num_samples)));
+        }
+        if !self.planner.guidance_weight.is_finite() {
+            return Err(bad("planner.guidance_weight", "must be finite".into()));
+        }
+        Ok(())
+    }
+}

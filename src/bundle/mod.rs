@@ -1,0 +1,31 @@
+//! Model bundles: one directory holding `manifest.json` and one safetensors file per network.
+//!
+//! ```text
+//! maze2d-umaze/
+//!   manifest.json          format version, dims, network configs, schedule, planner defaults,
+//!                          normalisation, action bounds, dataset, provenance, SHA-256 per file
+//!   skill.safetensors      β-VAE: encoder, policy decoder, state decoder, state prior
+//!   denoiser.safetensors   latent diffusion U-Net
+//!   q.safetensors          twin Q (q1.*, q2.*)
+//!   value.safetensors      V
+//!   prior.safetensors      (optional) the VAE's transformer diffusion prior, training only
+//! ```
+//!
+//! [`Bundle::load`] verifies everything before building any network: the manifest's schema and
+//! internal consistency, every file's hash, and every tensor's name, shape, dtype and finiteness
+//! against what the configured networks need. Each failure is a specific [`BundleError`].
+
+mod hash;
+mod load;
+mod manifest;
+pub mod random;
+mod save;
+mod verify;
+
+pub use hash::sha256_hex;
+pub use load::Bundle;
+pub use manifest::{
+    DatasetInfo, FORMAT_VERSION, MANIFEST_FILE, Manifest, NetworkEntry, Networks, Normalization,
+    PlannerDefaults, Provenance,
+};
+pub use save::{BundleWeights, save_bundle};

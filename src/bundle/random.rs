@@ -1,0 +1,133 @@
+//! Seeded random-weight bundles, for tests, fixtures and benchmarks.
+
+use std::path::Path;
+
+use candle_core::Device;
+
+use super::manifest::{FORMAT_VERSION, Manifest, NetworkEntry, Networks, Normalization, PlannerDefaults, Provenance};
+use super::save::{BundleWeights, save_bundle};
+use crate::diffusion::{SamplerConfig, ScheduleConfig};
+use crate::error::BundleError;
+use crate::models::{
+    Denoiser, DenoiserConfig, PriorTransformer, PriorTransformerConfig, QConfig, SkillConfig, SkillModel, TwinQ,
+    ValueConfig, ValueNet,
+};
+use crate::nn::init::seeded_parameters;
+
+/// What to put in a random bundle.
+#[derive(Debug, Clone)]
+pub struct RandomBundleSpec {
+    /// Model name.
+    pub name: String,
+    /// Observation width.
+    pub obs_dim: usize,
+    /// Action width.
+    pub act_dim: usize,
+    /// Horizon H.
+    pub horizon: usize,
+    /// Diffusion steps T.
+    pub diffusion_steps: usize,
+    /// Use tiny widths (fast tests) instead of the paper's sizes.
+    pub tiny: bool,
+    /// Include the transformer prior.
+    pub with_prior: bool,
+}
+
+impl RandomBundleSpec {
+    /// A tiny maze2d-shaped bundle (obs 4, act 2, H 30, T 50).
+    pub fn tiny(name: &str) -> Self {
+        Self { name: name.into(), obs_dim: 4, act_dim: 2, horizon: 30, diffusion_steps: 50, tiny: true, with_prior: false }
+    }
+
+    /// A maze2d-shaped bundle with the default (paper) network sizes and T = 500.
+    pub fn paper_sized(name: &str) -> Self {
+        Self { name: name.into(), obs_dim: 4, act_dim: 2, horizon: 30, diffusion_steps: 500, tiny: false, with_prior: true }
+    }
+
+    /// The manifest (without hashes) such a bundle gets.
+    pub fn manifest(&self) -> Manifest {
+        let (o, a, l) = (self.obs_dim, self.act_dim, 16);
+        let mut skill = SkillConfig { obs_dim: o, act_dim: a, latent_dim: l, horizon: self.horizon, ..Default::default() };
+        let mut denoiser = DenoiserConfig { obs_dim: o, latent_dim: l, ..Default::default() };
+        let mut q = QConfig { obs_dim: o, latent_dim: l, ..Default::default() };
+        let mut value = ValueConfig { obs_dim: o, ..Default::default() };
+        let mut prior = PriorTransformerConfig { obs_dim: o, latent_dim: l, ..Default::default() };
+        if self.tiny {
+            skill.hidden = 16;
+            skill.gru_hidden = 8;
+            denoiser.widths = vec![16, 8];
+            denoiser.time_sinusoid_dim = 8;
+            denoiser.time_embed = 16;
+            denoiser.state_embed = 16;
+            q.state_embed = 16;
+            q.latent_embed = 8;
+            q.hidden = vec![16];
+            value.state_embed = 16;
+            value.hidden = vec![16];
+            prior.d_model = 16;
+            prior.heads = 2;
+            prior.layers = 1;
+            prior.ffn = 16;
+            prior.time_sinusoid_dim = 8;
+        }
+        
+        
+        Manifest {
+            format_version: FORMAT_VERSION,
+            name: self.name.clone(),
+            version: "0.0.0-random".into(),
+            obs_dim: o,
+            act_dim: a,
+            horizon: self.horizon,
+            latent_dim: l,
+            networks: Networks {
+                skill: NetworkEntry { file: "skill.safetensors".into(), sha256: String::new(), config: skill },
+                denoiser: NetworkEntry { file: "denoiser.safetensors".into(), sha256: String::new(), config: denoiser },
+                q: NetworkEntry { file: "q.safetensors".into(), sha256: String::new(), config: q },
+                value: NetworkEntry { file: "value.safetensors".into(), sha256: String::new(), config: value },
+                prior: self
+                    .with_prior
+                    .then(|| NetworkEntry { file: "prior.safetensors".into(), sha256: String::new(), config: prior }),
+            },
+            diffusion: ScheduleConfig { steps: self.diffusion_steps, ..Default::default() },
+            planner: PlannerDefaults {
+                num_samples: if self.tiny { 16 } else { 500 },
+                sampler: SamplerConfig::Ddim { steps: 10.min(self.diffusion_steps), eta: 0.0, extra_steps: 0 },
+                guidance_weight: 0.0,
+            },
+            normalization: Normalization::identity(o, a),
+            action_low: vec![-1.0; a],
+            action_high: vec![1.0; a],
+            dataset: Default::default(),
+            provenance: Provenance {
+                created_by: format!("diar {} (random weights)", env!("CARGO_PKG_VERSION")),
+                notes: "random weights: for tests and benchmarks only, not a trained policy".into(),
+                ..Default::default()
+            },
+        }
+    }
+}
+
+/// Seeded random weights for every network of `manifest`.
+pub fn random_weights(manifest: &Manifest, seed: u64) -> candle_core::Result<BundleWeights> {
+    let n = &manifest.networks;
+    let dev = Device::Cpu;
+    Ok(BundleWeights {
+        skill: seeded_parameters(|vb| SkillModel::new(&n.skill.config, vb), seed, &dev)?,
+        denoiser: seeded_parameters(|vb| Denoiser::new(&n.denoiser.config, vb), seed ^ 1, &dev)?,
+        q: seeded_parameters(|vb| TwinQ::new(&n.q.config, vb), seed ^ 2, &dev)?,
+        value: seeded_parameters(|vb| ValueNet::new(&n.value.config, vb), seed ^ 3, &dev)?,
+        prior: match &n.prior {
+            Some(p) => Some(seeded_parameters(|vb| PriorTransformer::new(&p.config, vb), seed ^ 4, &dev)?),
+            None => None,
+        },
+    })
+}
+
+/// Writes a random-weight bundle described by `spec` into `dir`.
+pub fn write_random_bundle(dir: &Path, spec: &RandomBundleSpec, seed: u64) -> Result<Manifest, BundleError> {
+    let manifest = spec.manifest();
+    let weights = random_weights(&manifest, seed)
+        .map_err(|source| BundleError::Candle { path: dir.to_path_buf(), source })?;
+    save_bundle(dir, &manifest, &weights)
+}

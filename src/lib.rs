@@ -1,0 +1,25 @@
+//! # diar — Diffusion-model-guided Implicit Q-learning with Adaptive Revaluation
+//!
+//! The core crate of the DIAR reference implementation: the networks, the latent diffusion
+//! schedule and samplers, and model bundles. It is synchronous, device-agnostic and knows nothing
+//! of networking.
+//!
+//! DIAR trains in three stages (Park et al., ICLR 2025):
+//! 1. a β-VAE skill model over H-step state/action segments ([`models::SkillModel`]), with a
+//!    transformer diffusion prior as auxiliary loss ([`models::PriorTransformer`]);
+//! 2. a latent diffusion model μψ(z | s) predicting z_0 ([`models::Denoiser`], [`diffusion`]);
+//! 3. twin Q networks and a V network ([`models::TwinQ`], [`models::ValueNet`]).
+//!
+//! A [`bundle::Bundle`] holds all trained networks with their manifest and is what the planner and
+//! the server load.
+
+#![warn(missing_docs)]
+
+pub mod bundle;
+pub mod diffusion;
+pub mod error;
+pub mod models;
+pub mod nn;
+
+pub use bundle::{Bundle, Manifest};
+pub use error::{BundleError, Error, Result};

@@ -1,0 +1,220 @@
+//! The latent diffusion denoiser μψ(z_j, s, j) (paper §3 and Appendix A.2): a U-Net of residual
+//! MLP blocks that predicts z_0.
+//!
+//! ```text
+//! t_emb = MLP(sinusoidal(j))            s_emb = MLP(s)  or the learned null embedding ∅
+//! x = Linear(z → w0)
+//! down:  RB(w0) → proj(w0→w1) → RB(w1) → … → RB(w_last)           (block outputs kept as skips)
+//! up:    proj(w_i+1→w_i) + skip_i → RB(w_i)   for i = last−1 … 0
+//! out:   RB(w0)(x_up + x) → Linear(w0 → z)
+//! RB(d)(x) = x + GELU(LN(W2·h)),  h = GELU(FiLM_t(LN(W1·[x, LN(Ws·s_emb)])))
+//! ```
+//!
+//! Classifier-free guidance: a learned vector `null_state` (width `state_embed`) replaces the
+//! state embedding of every row whose `keep` flag is 0, during training (condition dropout) and
+//! for the unconditional branch at sampling time. (LDCQ's U-Net ignores its mask, so its guidance
+//! weight has no effect; here it does, and a test checks it.)
+
+use candle_core::{D, Module, Result, Tensor};
+use candle_nn::{Init, Linear, VarBuilder, linear};
+use serde::{Deserialize, Serialize};
+
+use crate::diffusion::Denoise;
+use crate::nn::{Activation, LayerNorm, Mlp, MlpConfig, sinusoidal_embedding};
+
+/// Configuration of the [`Denoiser`]. Defaults follow LDCQ's U-Net (widths 128/32/16/8, time and
+/// state embeddings of 256, GELU).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct DenoiserConfig {
+    /// Observation (condition) width.
+    pub obs_dim: usize,
+    /// Latent width.
+    pub latent_dim: usize,
+    /// Block widths from the top of the U down to the bottleneck.
+    pub widths: Vec<usize>,
+    /// Width of the sinusoidal step encoding.
+    pub time_sinusoid_dim: usize,
+    /// Width of the time embedding fed to each block.
+    pub time_embed: usize,
+    /// Width of the state embedding fed to each block.
+    pub state_embed: usize,
+    /// Activation.
+    pub activation: Activation,
+}
+
+impl Default for DenoiserConfig {
+    fn default() -> Self {
+        Self {
+            obs_dim: 4,
+            latent_dim: 16,
+            widths: vec![128, 32, 16, 8],
+            time_sinusoid_dim: 128,
+            time_embed: 256,
+            state_embed: 256,
+            activation: Activation::GeluErf,
+        }
+    }
+}
+
+/// A residual MLP block with FiLM time conditioning and a state input.
+#[derive(Debug, Clone)]
+struct ResBlock {
+    state_proj: Linear,
+    state_norm: LayerNorm,
+    fc1: Linear,
+    norm1: LayerNorm,
+    film: Linear,
+    fc2: Linear,
+    norm2: LayerNorm,
+    act: Activation,
+    width: usize,
+}
+
+impl ResBlock {
+    fn new(d: usize, cfg: &DenoiserConfig, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            state_proj: linear(cfg.state_embed, d, vb.pp("state_proj"))?,
+            state_norm: LayerNorm::new(d, vb.pp("state_norm"))?,
+            fc1: linear(2 * d, d, vb.pp("fc1"))?,
+            norm1: LayerNorm::new(d, vb.pp("norm1"))?,
+            film: linear(cfg.time_embed, 2 * d, vb.pp("film"))?,
+            fc2: linear(d, d, vb.pp("fc2"))?,
+            norm2: LayerNorm::new(d, vb.pp("norm2"))?,
+            act: cfg.activation,
+            width: d,
+        })
+    }
+
+    /// `x`: (B, d), `t_emb`: (B, time_embed), `s_emb`: (B, state_embed) → (B, d).
+    fn forward(&self, x: &Tensor, t_emb: &Tensor, s_emb: &Tensor) -> Result<Tensor> {
+        let s = self.state_norm.forward(&self.state_proj.forward(s_emb)?)?;
+        let h = self.norm1.forward(&self.fc1.forward(&Tensor::cat(&[x, &s], D::Minus1)?)?)?;
+        let film = self.film.forward(t_emb)?;
+        let scale = film.narrow(1, 0, self.width)?;
+        let shift = film.narrow(1, self.width, self.width)?;
+        let h = self.act.apply(&((h * scale.affine(1.0, 1.0)?)? + shift)?)?;
+        let h = self.act.apply(&self.norm2.forward(&self.fc2.forward(&h)?)?)?;
+        x + h
+    }
+}
+
+/// A width change `GELU(LN(Linear))` between U-Net levels.
+#[derive(Debug, Clone)]
+struct Resize {
+    fc: Linear,
+    norm: LayerNorm,
+    act: Activation,
+}
+
+impl Resize {
+    fn new(from: usize, to: usize, act: Activation, vb: VarBuilder) -> Result<Self> {
+        Ok(Self { fc: linear(from, to, vb.pp("fc"))?, norm: LayerNorm::new(to, vb.pp("norm"))?, act })
+    }
+
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.act.apply(&self.norm.forward(&self.fc.forward(x)?)?)
+    }
+}
+
+/// The latent denoiser. Parameter prefixes: `time`, `state`, `null_state`, `input`, `down.{i}`,
+/// `down_proj.{i}`, `up.{i}`, `up_proj.{i}`, `final_block`, `output`.
+#[derive(Debug, Clone)]
+pub struct Denoiser {
+    time: Mlp,
+    state: Mlp,
+    null_state: Tensor,
+    input: Linear,
+    down: Vec<ResBlock>,
+    down_proj: Vec<Resize>,
+    up: Vec<ResBlock>,
+    up_proj: Vec<Resize>,
+    final_block: ResBlock,
+    output: Linear,
+    cfg: DenoiserConfig,
+}
+
+impl Denoiser {
+    /// Builds the network.
+    pub fn new(cfg: &DenoiserConfig, vb: VarBuilder) -> Result<Self> {
+        let w = &cfg.widths;
+        if w.is_empty() || w.contains(&0) {
+            candle_core::bail!("denoiser widths must be non-empty and positive, got {w:?}")
+        }
+        let time = Mlp::new(
+            &MlpConfig::embedding(&[cfg.time_sinusoid_dim, cfg.time_embed, cfg.time_embed], cfg.activation, true),
+            vb.pp("time"),
+        )?;
+        let state = Mlp::new(
+            &MlpConfig::embedding(&[cfg.obs_dim, cfg.state_embed, cfg.state_embed], cfg.activation, true),
+            vb.pp("state"),
+        )?;
+        let null_state =
+            vb.get_with_hints(cfg.state_embed, "null_state", Init::Randn { mean: 0.0, stdev: 0.02 })?;
+        let input = linear(cfg.latent_dim, w[0], vb.pp("input"))?;
+        let mut down = Vec::new();
+        let mut down_proj = Vec::new();
+        let mut up = Vec::new();
+        let mut up_proj = Vec::new();
+        for (i, &d) in w.iter().enumerate() {
+            down.push(ResBlock::new(d, cfg, vb.pp(format!("down.{i}")))?);
+            if i + 1 < w.len() {
+                down_proj.push(Resize::new(d, w[i + 1], cfg.activation, vb.pp(format!("down_proj.{i}")))?);
+                up_proj.push(Resize::new(w[i + 1], d, cfg.activation, vb.pp(format!("up_proj.{i}")))?);
+                up.push(ResBlock::new(d, cfg, vb.pp(format!("up.{i}")))?);
+            }
+        }
+        let final_block = ResBlock::new(w[0], cfg, vb.pp("final_block"))?;
+        let output = linear(w[0], cfg.latent_dim, vb.pp("output"))?;
+        Ok(Self { time, state, null_state, input, down, down_proj, up, up_proj, final_block, output, cfg: cfg.clone() })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &DenoiserConfig {
+        &self.cfg
+    }
+
+    /// Predicts z_0.
+    ///
+    /// # Shapes
+    /// `z`: (B, latent), `steps`: (B,) f32, `states`: (B, obs), `keep`: optional (B, 1) with
+    /// 1.0 = use the state, 0.0 = use the null embedding → (B, latent).
+    pub fn forward(&self, z: &Tensor, steps: &Tensor, states: &Tensor, keep: Option<&Tensor>) -> Result<Tensor> {
+        let t_emb = self.time.forward(&sinusoidal_embedding(steps, self.cfg.time_sinusoid_dim)?)?;
+        let mut s_emb = self.state.forward(states)?;
+        if let Some(keep) = keep {
+            let null = self.null_state.unsqueeze(0)?;
+            // keep·s_emb + (1 − keep)·∅
+            let drop = keep.affine(-1.0, 1.0)?;
+            s_emb = (s_emb.broadcast_mul(keep)? + drop.broadcast_mul(&null)?)?;
+        }
+        let x_in = self.input.forward(z)?;
+        let mut x = x_in.clone();
+        let mut skips = Vec::with_capacity(self.down.len());
+        for (i, block) in self.down.iter().enumerate() {
+            let h = block.forward(&x, &t_emb, &s_emb)?;
+            if let Some(proj) = self.down_proj.get(i) {
+                x = proj.forward(&h)?;
+            } else {
+                x = h.clone();
+            }
+            skips.push(h);
+        }
+        for i in (0..self.up.len()).rev() {
+            x = (self.up_proj[i].forward(&x)? + &skips[i])?;
+            x = self.up[i].forward(&x, &t_emb, &s_emb)?;
+        }
+        let x = self.final_block.forward(&(x + x_in)?, &t_emb, &s_emb)?;
+        self.output.forward(&x)
+    }
+}
+
+impl Denoise for Denoiser {
+    fn latent_dim(&self) -> usize {
+        self.cfg.latent_dim
+    }
+
+    fn predict_z0(&self, z: &Tensor, steps: &Tensor, states: &Tensor, keep: Option<&Tensor>) -> Result<Tensor> {
+        self.forward(z, steps, states, keep)
+    }
+}

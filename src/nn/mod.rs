@@ -1,0 +1,16 @@
+//! Building blocks shared by the networks: an autograd-safe LayerNorm, configurable MLP stacks,
+//! a PyTorch-compatible multi-layer bidirectional GRU, sinusoidal time embeddings and seeded
+//! weight initialisation.
+
+pub mod activation;
+pub mod bigru;
+pub mod init;
+pub mod mlp;
+pub mod norm;
+pub mod time_embedding;
+
+pub use activation::Activation;
+pub use bigru::{BiGru, BiGruConfig};
+pub use mlp::{Mlp, MlpConfig};
+pub use norm::LayerNorm;
+pub use time_embedding::sinusoidal_embedding;
