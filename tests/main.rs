@@ -1,1 +1,14 @@
-fn main(){}
+//! The workspace's test binary (one binary, many modules).
+//!
+//! * `golden`: numeric parity of the core math against the float64 numpy reference
+//!   (`fixtures/gen_fixtures.py` → `fixtures/reference.json`).
+//! * `models`: shapes, seeded determinism, every parameter trains, classifier-free guidance.
+//! * `sampler`: batching invariance and seeded determinism of latent sampling.
+//! * `bundle`: save → load round trip and each corrupt-bundle error.
+
+mod common;
+
+mod bundle;
+mod golden;
+mod models;
+mod sampler;

@@ -14,24 +14,25 @@ pub use schedule::{Schedule, ScheduleConfig};
 
 use candle_core::{Result, Tensor};
 
-/// A network that predicts z_0 from a noised latent.
+/// A network that predicts z_0 from noised latents, evaluated for groups of latents that share
+/// a conditioning state and a diffusion step (the shape of every sampler call).
 pub trait Denoise {
     /// Width of the latent.
     fn latent_dim(&self) -> usize;
 
-    /// Predicts z_0.
+    /// Predicts z_0 for `k` groups of `n` latents; group `i` (rows `i·n .. (i+1)·n` of `z`) is
+    /// conditioned on `states[i]`, and every row is at diffusion step `step`.
     ///
-    /// `keep` selects per row whether the state condition is used (1.0) or replaced by the
-    /// learned unconditional path (0.0); `None` means every row is conditioned. Denoisers without
-    /// an unconditional path must return an error when a row is dropped.
+    /// `keep` selects per group whether the state condition is used (1.0) or replaced by the
+    /// learned unconditional path (0.0); `None` means every group is conditioned. Denoisers
+    /// without an unconditional path return an error when given a `keep`.
     ///
     /// # Shapes
-    /// `z`: (B, latent), `steps`: (B,) f32 integer steps, `states`: (B, obs), `keep`: (B, 1)
-    /// → (B, latent).
-    fn predict_z0(
+    /// `z`: (k·n, latent), `states`: (k, obs), `keep`: (k, 1) → (k·n, latent).
+    fn predict_z0_grouped(
         &self,
         z: &Tensor,
-        steps: &Tensor,
+        step: usize,
         states: &Tensor,
         keep: Option<&Tensor>,
     ) -> Result<Tensor>;

@@ -4,7 +4,6 @@ use candle_core::{DType, Result, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::{Denoise, NoiseSource, Schedule};
-use crate::nn::time_embedding::steps_tensor;
 
 /// Variance of the DDPM ancestral step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -99,7 +98,7 @@ pub fn sample_latents<D: Denoise, N: NoiseSource>(
     noise: &mut [N],
 ) -> crate::Result<Tensor> {
     sampler.validate(schedule)?;
-    let (k, obs) = states.dims2()?;
+    let (k, _obs) = states.dims2()?;
     if noise.len() != k {
         return Err(crate::Error::Config(format!("{k} states but {} noise streams", noise.len())));
     }
@@ -109,8 +108,7 @@ pub fn sample_latents<D: Denoise, N: NoiseSource>(
     let latent = denoiser.latent_dim();
     let device = states.device();
     let rows = k * n;
-    let states_rep = states.unsqueeze(1)?.broadcast_as((k, n, obs))?.contiguous()?.reshape((rows, obs))?;
-    let ctx = Ctx::new(denoiser, &states_rep, guidance)?;
+    let ctx = Ctx::new(denoiser, states, rows, guidance)?;
 
     let draw = |noise: &mut [N]| -> Result<Tensor> {
         let mut buf = vec![0f32; rows * latent];
@@ -170,14 +168,14 @@ struct Ctx<'a, D: Denoise> {
 }
 
 impl<'a, D: Denoise> Ctx<'a, D> {
-    fn new(denoiser: &'a D, states: &Tensor, guidance: f64) -> Result<Self> {
-        let rows = states.dim(0)?;
+    fn new(denoiser: &'a D, states: &Tensor, rows: usize, guidance: f64) -> Result<Self> {
         if guidance == 0.0 {
             return Ok(Self { denoiser, states: states.clone(), keep: None, guidance, rows });
         }
+        let k = states.dim(0)?;
         let device = states.device();
         let keep = Tensor::cat(
-            &[Tensor::ones((rows, 1), DType::F32, device)?, Tensor::zeros((rows, 1), DType::F32, device)?],
+            &[Tensor::ones((k, 1), DType::F32, device)?, Tensor::zeros((k, 1), DType::F32, device)?],
             0,
         )?;
         let states = Tensor::cat(&[states, states], 0)?;
@@ -186,14 +184,10 @@ impl<'a, D: Denoise> Ctx<'a, D> {
 
     fn predict(&self, z: &Tensor, j: usize) -> Result<Tensor> {
         match &self.keep {
-            None => {
-                let steps = steps_tensor(j, self.rows, z.device())?;
-                self.denoiser.predict_z0(z, &steps, &self.states, None)
-            }
+            None => self.denoiser.predict_z0_grouped(z, j, &self.states, None),
             Some(keep) => {
                 let zz = Tensor::cat(&[z, z], 0)?;
-                let steps = steps_tensor(j, 2 * self.rows, z.device())?;
-                let out = self.denoiser.predict_z0(&zz, &steps, &self.states, Some(keep))?;
+                let out = self.denoiser.predict_z0_grouped(&zz, j, &self.states, Some(keep))?;
                 let cond = out.narrow(0, 0, self.rows)?;
                 let uncond = out.narrow(0, self.rows, self.rows)?;
                 cond.affine(1.0 + self.guidance, 0.0)? - uncond.affine(self.guidance, 0.0)?

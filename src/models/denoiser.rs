@@ -97,6 +97,33 @@ impl ResBlock {
         let h = self.act.apply(&self.norm2.forward(&self.fc2.forward(&h)?)?)?;
         x + h
     }
+
+    /// The same block for `k` groups of `n` rows that share a time embedding and, per group, a
+    /// state embedding: the state and time terms are computed once per group / once in total and
+    /// broadcast, which removes most of the per-row work when sampling.
+    ///
+    /// `x`: (k·n, d), `t_emb`: (1, time_embed), `s_emb`: (k, state_embed) → (k·n, d).
+    fn forward_grouped(&self, x: &Tensor, t_emb: &Tensor, s_emb: &Tensor) -> Result<Tensor> {
+        let d = self.width;
+        let k = s_emb.dim(0)?;
+        let rows = x.dim(0)?;
+        let w = self.fc1.weight();
+        let w_x = w.narrow(1, 0, d)?.contiguous()?;
+        let w_s = w.narrow(1, d, d)?.contiguous()?;
+        let s = self.state_norm.forward(&self.state_proj.forward(s_emb)?)?;
+        let mut s_part = s.matmul(&w_s.t()?)?;
+        if let Some(b) = self.fc1.bias() {
+            s_part = s_part.broadcast_add(b)?;
+        }
+        let h = x.matmul(&w_x.t()?)?.reshape((k, rows / k, d))?.broadcast_add(&s_part.unsqueeze(1)?)?;
+        let h = self.norm1.forward(&h.reshape((rows, d))?)?;
+        let film = self.film.forward(t_emb)?;
+        let scale = film.narrow(1, 0, d)?.affine(1.0, 1.0)?;
+        let shift = film.narrow(1, d, d)?;
+        let h = self.act.apply(&h.broadcast_mul(&scale)?.broadcast_add(&shift)?)?;
+        let h = self.act.apply(&self.norm2.forward(&self.fc2.forward(&h)?)?)?;
+        x + h
+    }
 }
 
 /// A width change `GELU(LN(Linear))` between U-Net levels.
@@ -181,30 +208,60 @@ impl Denoiser {
     /// 1.0 = use the state, 0.0 = use the null embedding → (B, latent).
     pub fn forward(&self, z: &Tensor, steps: &Tensor, states: &Tensor, keep: Option<&Tensor>) -> Result<Tensor> {
         let t_emb = self.time.forward(&sinusoidal_embedding(steps, self.cfg.time_sinusoid_dim)?)?;
-        let mut s_emb = self.state.forward(states)?;
-        if let Some(keep) = keep {
-            let null = self.null_state.unsqueeze(0)?;
-            // keep·s_emb + (1 − keep)·∅
-            let drop = keep.affine(-1.0, 1.0)?;
-            s_emb = (s_emb.broadcast_mul(keep)? + drop.broadcast_mul(&null)?)?;
+        let s_emb = self.state_embedding(states, keep)?;
+        self.unet(z, |block, x| block.forward(x, &t_emb, &s_emb))
+    }
+
+    /// Predicts z_0 for `k` groups of `n` latents sharing one diffusion step and, per group, one
+    /// state (see [`Denoise::predict_z0_grouped`]); equal to [`Denoiser::forward`] on the
+    /// expanded inputs up to float rounding, and several times cheaper.
+    ///
+    /// # Shapes
+    /// `z`: (k·n, latent), `states`: (k, obs), `keep`: optional (k, 1) → (k·n, latent).
+    pub fn forward_grouped(&self, z: &Tensor, step: usize, states: &Tensor, keep: Option<&Tensor>) -> Result<Tensor> {
+        let k = states.dim(0)?;
+        let rows = z.dim(0)?;
+        if k == 0 || rows % k != 0 {
+            candle_core::bail!("{rows} latents cannot be split into {k} equal groups")
         }
+        let step = Tensor::full(step as f32, 1, z.device())?;
+        let t_emb = self.time.forward(&sinusoidal_embedding(&step, self.cfg.time_sinusoid_dim)?)?;
+        let s_emb = self.state_embedding(states, keep)?;
+        self.unet(z, |block, x| block.forward_grouped(x, &t_emb, &s_emb))
+    }
+
+    /// State embedding, with dropped rows replaced by the null embedding: (B, obs) → (B, E).
+    fn state_embedding(&self, states: &Tensor, keep: Option<&Tensor>) -> Result<Tensor> {
+        let s_emb = self.state.forward(states)?;
+        match keep {
+            None => Ok(s_emb),
+            Some(keep) => {
+                // keep·s_emb + (1 − keep)·∅
+                let null = self.null_state.unsqueeze(0)?;
+                let drop = keep.affine(-1.0, 1.0)?;
+                s_emb.broadcast_mul(keep)? + drop.broadcast_mul(&null)?
+            }
+        }
+    }
+
+    /// The U traversal, with `block` applying one residual block to the running activation.
+    fn unet(&self, z: &Tensor, block: impl Fn(&ResBlock, &Tensor) -> Result<Tensor>) -> Result<Tensor> {
         let x_in = self.input.forward(z)?;
         let mut x = x_in.clone();
         let mut skips = Vec::with_capacity(self.down.len());
-        for (i, block) in self.down.iter().enumerate() {
-            let h = block.forward(&x, &t_emb, &s_emb)?;
-            if let Some(proj) = self.down_proj.get(i) {
-                x = proj.forward(&h)?;
-            } else {
-                x = h.clone();
-            }
+        for (i, b) in self.down.iter().enumerate() {
+            let h = block(b, &x)?;
+            x = match self.down_proj.get(i) {
+                Some(proj) => proj.forward(&h)?,
+                None => h.clone(),
+            };
             skips.push(h);
         }
         for i in (0..self.up.len()).rev() {
             x = (self.up_proj[i].forward(&x)? + &skips[i])?;
-            x = self.up[i].forward(&x, &t_emb, &s_emb)?;
+            x = block(&self.up[i], &x)?;
         }
-        let x = self.final_block.forward(&(x + x_in)?, &t_emb, &s_emb)?;
+        let x = block(&self.final_block, &(x + x_in)?)?;
         self.output.forward(&x)
     }
 }
@@ -214,7 +271,7 @@ impl Denoise for Denoiser {
         self.cfg.latent_dim
     }
 
-    fn predict_z0(&self, z: &Tensor, steps: &Tensor, states: &Tensor, keep: Option<&Tensor>) -> Result<Tensor> {
-        self.forward(z, steps, states, keep)
+    fn predict_z0_grouped(&self, z: &Tensor, step: usize, states: &Tensor, keep: Option<&Tensor>) -> Result<Tensor> {
+        self.forward_grouped(z, step, states, keep)
     }
 }

@@ -136,10 +136,17 @@ impl Denoise for PriorTransformer {
         self.cfg.latent_dim
     }
 
-    fn predict_z0(&self, z: &Tensor, steps: &Tensor, states: &Tensor, keep: Option<&Tensor>) -> Result<Tensor> {
+    fn predict_z0_grouped(&self, z: &Tensor, step: usize, states: &Tensor, keep: Option<&Tensor>) -> Result<Tensor> {
         if keep.is_some() {
             candle_core::bail!("the transformer prior has no unconditional path")
         }
-        self.forward(z, steps, states)
+        let (k, obs) = states.dims2()?;
+        let rows = z.dim(0)?;
+        if k == 0 || rows % k != 0 {
+            candle_core::bail!("{rows} latents cannot be split into {k} equal groups")
+        }
+        let rep = states.unsqueeze(1)?.broadcast_as((k, rows / k, obs))?.contiguous()?.reshape((rows, obs))?;
+        let steps = Tensor::full(step as f32, rows, z.device())?;
+        self.forward(z, &steps, &rep)
     }
 }

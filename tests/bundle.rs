@@ -1,0 +1,196 @@
+//! Bundle save → load round trip and the typed error of each corruption.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use candle_core::{DType, Device, Tensor};
+use diar::bundle::random::{RandomBundleSpec, random_weights, write_random_bundle};
+use diar::bundle::{Bundle, MANIFEST_FILE, Manifest, sha256_hex};
+use diar::BundleError;
+
+use crate::common::values;
+
+fn fresh(dir: &Path) -> Manifest {
+    write_random_bundle(dir, &RandomBundleSpec { with_prior: true, ..RandomBundleSpec::tiny("maze2d-test") }, 11).unwrap()
+}
+
+fn load(dir: &Path) -> Result<Bundle, BundleError> {
+    Bundle::load(dir, &Device::Cpu)
+}
+
+fn edit_manifest(dir: &Path, f: impl FnOnce(&mut serde_json::Value)) {
+    let p = dir.join(MANIFEST_FILE);
+    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(&p).unwrap()).unwrap();
+    f(&mut v);
+    std::fs::write(&p, serde_json::to_vec_pretty(&v).unwrap()).unwrap();
+}
+
+/// Replaces `file`'s tensors and records the new hash in the manifest (so only the content check
+/// can catch the change).
+fn rewrite_weights(dir: &Path, network: &str, tensors: HashMap<String, Tensor>) {
+    let file = format!("{network}.safetensors");
+    candle_core::safetensors::save(&tensors, dir.join(&file)).unwrap();
+    let sha = sha256_hex(&std::fs::read(dir.join(&file)).unwrap());
+    edit_manifest(dir, |m| m["networks"][network]["sha256"] = sha.into());
+}
+
+fn q_tensors(dir: &Path) -> HashMap<String, Tensor> {
+    candle_core::safetensors::load(dir.join("q.safetensors"), &Device::Cpu).unwrap()
+}
+
+#[test]
+fn save_then_load_round_trips_bit_exactly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let written = fresh(tmp.path());
+    let b = load(tmp.path()).unwrap();
+    assert_eq!(b.manifest, written);
+    assert!(b.prior.is_some());
+    let weights = random_weights(&written, 11).unwrap();
+    for (file, map) in [("skill", &weights.skill), ("denoiser", &weights.denoiser), ("q", &weights.q), ("value", &weights.value)] {
+        let on_disk = candle_core::safetensors::load(tmp.path().join(format!("{file}.safetensors")), &Device::Cpu).unwrap();
+        assert_eq!(on_disk.len(), map.len(), "{file}");
+        for (name, t) in map {
+            let a: Vec<u32> = values(t).iter().map(|v| v.to_bits()).collect();
+            let b: Vec<u32> = values(&on_disk[name]).iter().map(|v| v.to_bits()).collect();
+            assert_eq!(a, b, "{file}/{name}");
+        }
+    }
+    // Saving the loaded manifest again reproduces the same files (stable hashes).
+    let tmp2 = tempfile::tempdir().unwrap();
+    let again = diar::bundle::save_bundle(tmp2.path(), &b.manifest, &weights).unwrap();
+    assert_eq!(again.networks, written.networks);
+}
+
+#[test]
+fn missing_manifest_is_an_io_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    assert!(matches!(load(tmp.path()), Err(BundleError::Io { path, .. }) if path.ends_with(MANIFEST_FILE)));
+}
+
+#[test]
+fn malformed_manifest_json_is_a_manifest_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    fresh(tmp.path());
+    std::fs::write(tmp.path().join(MANIFEST_FILE), b"{\"format_version\": 1, \"name\": ").unwrap();
+    assert!(matches!(load(tmp.path()), Err(BundleError::Manifest { .. })));
+    std::fs::write(tmp.path().join(MANIFEST_FILE), b"{\"format_version\": 1}").unwrap();
+    assert!(matches!(load(tmp.path()), Err(BundleError::Manifest { .. })), "missing fields");
+}
+
+#[test]
+fn unknown_format_version_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    fresh(tmp.path());
+    edit_manifest(tmp.path(), |m| m["format_version"] = 2.into());
+    assert!(matches!(load(tmp.path()), Err(BundleError::UnsupportedFormat { found: 2, supported: 1, .. })));
+}
+
+#[test]
+fn inconsistent_manifest_fields_name_the_field() {
+    type Edit = fn(&mut serde_json::Value);
+    let cases: [(&str, Edit); 8] = [
+        ("networks.skill.config.obs_dim", |m| m["obs_dim"] = 5.into()),
+        ("normalization.obs_std", |m| m["normalization"]["obs_std"][0] = 0.0.into()),
+        ("action_low", |m| m["action_low"][0] = 2.0.into()),
+        ("action_high", |m| m["action_high"] = serde_json::json!([1.0])),
+        ("networks.q.file", |m| m["networks"]["q"]["file"] = "../q.safetensors".into()),
+        ("networks.value.sha256", |m| m["networks"]["value"]["sha256"] = "".into()),
+        ("name", |m| m["name"] = "bad name/../".into()),
+        ("planner.sampler", |m| m["planner"]["sampler"] = serde_json::json!({"kind": "ddim", "steps": 10_000})),
+    ];
+    for (field, edit) in cases {
+        let tmp = tempfile::tempdir().unwrap();
+        fresh(tmp.path());
+        edit_manifest(tmp.path(), edit);
+        match load(tmp.path()) {
+            Err(BundleError::Invalid { field: f, .. }) => assert_eq!(f, field),
+            other => panic!("{field}: expected Invalid, got {other:?}"),
+        }
+    }
+}
+
+#[test]
+fn missing_weight_file_is_an_io_error_naming_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    fresh(tmp.path());
+    std::fs::remove_file(tmp.path().join("value.safetensors")).unwrap();
+    assert!(matches!(load(tmp.path()), Err(BundleError::Io { path, .. }) if path.ends_with("value.safetensors")));
+}
+
+#[test]
+fn modified_weight_file_fails_its_hash() {
+    let tmp = tempfile::tempdir().unwrap();
+    fresh(tmp.path());
+    let p = tmp.path().join("denoiser.safetensors");
+    let mut bytes = std::fs::read(&p).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 0x40;
+    std::fs::write(&p, bytes).unwrap();
+    assert!(matches!(load(tmp.path()), Err(BundleError::HashMismatch { path, .. }) if path.ends_with("denoiser.safetensors")));
+}
+
+#[test]
+fn truncated_weight_file_is_a_safetensors_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    fresh(tmp.path());
+    let p = tmp.path().join("skill.safetensors");
+    let bytes = std::fs::read(&p).unwrap();
+    for cut in [0, 7, 100, bytes.len() / 2, bytes.len() - 1] {
+        std::fs::write(&p, &bytes[..cut]).unwrap();
+        let sha = sha256_hex(&bytes[..cut]);
+        edit_manifest(tmp.path(), |m| m["networks"]["skill"]["sha256"] = sha.into());
+        assert!(
+            matches!(load(tmp.path()), Err(BundleError::Safetensors { ref path, .. }) if path.ends_with("skill.safetensors")),
+            "cut at {cut}"
+        );
+    }
+}
+
+#[test]
+fn missing_extra_misshaped_mistyped_and_non_finite_tensors_are_named() {
+    let tmp = tempfile::tempdir().unwrap();
+    fresh(tmp.path());
+    let original = q_tensors(tmp.path());
+    let victim = "q2.head.fc0.weight".to_string();
+    assert!(original.contains_key(&victim));
+
+    let mut t = original.clone();
+    t.remove(&victim);
+    rewrite_weights(tmp.path(), "q", t);
+    assert!(matches!(load(tmp.path()), Err(BundleError::MissingTensor { tensor, .. }) if tensor == victim));
+
+    let mut t = original.clone();
+    t.insert("q3.extra".into(), Tensor::zeros(3, DType::F32, &Device::Cpu).unwrap());
+    rewrite_weights(tmp.path(), "q", t);
+    assert!(matches!(load(tmp.path()), Err(BundleError::UnexpectedTensor { tensor, .. }) if tensor == "q3.extra"));
+
+    let mut t = original.clone();
+    let (o, i) = original[&victim].dims2().unwrap();
+    t.insert(victim.clone(), Tensor::zeros((o, i + 1), DType::F32, &Device::Cpu).unwrap());
+    rewrite_weights(tmp.path(), "q", t);
+    assert!(matches!(load(tmp.path()),
+        Err(BundleError::ShapeMismatch { tensor, expected, found, .. }) if tensor == victim && expected == vec![o, i] && found == vec![o, i + 1]));
+
+    let mut t = original.clone();
+    t.insert(victim.clone(), original[&victim].to_dtype(DType::F64).unwrap());
+    rewrite_weights(tmp.path(), "q", t);
+    assert!(matches!(load(tmp.path()), Err(BundleError::DtypeMismatch { tensor, .. }) if tensor == victim));
+
+    let mut t = original.clone();
+    let mut v = values(&original[&victim]);
+    v[3] = f32::NAN;
+    t.insert(victim.clone(), Tensor::from_vec(v, (o, i), &Device::Cpu).unwrap());
+    rewrite_weights(tmp.path(), "q", t);
+    assert!(matches!(load(tmp.path()), Err(BundleError::NonFinite { tensor, .. }) if tensor == victim));
+
+    rewrite_weights(tmp.path(), "q", original);
+    load(tmp.path()).expect("restored bundle loads");
+}
+
+#[test]
+fn config_that_disagrees_with_the_weights_is_a_shape_mismatch() {
+    let tmp = tempfile::tempdir().unwrap();
+    fresh(tmp.path());
+    edit_manifest(tmp.path(), |m| m["networks"]["skill"]["config"]["hidden"] = 32.into());
+    assert!(matches!(load(tmp.path()), Err(BundleError::ShapeMismatch { path, .. }) if path.ends_with("skill.safetensors")));
+}
