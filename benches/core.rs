@@ -4,7 +4,8 @@
 //! matmul of similar size (the practical GEMM ceiling), one denoiser forward on 500 latents, a
 //! DDIM-10 and a DDPM-(T+5) sampling of 500 latents, and the twin-Q ranking of 500 latents. FLOPs
 //! count 2·in·out per Linear per row (element-wise work excluded), so GFLOP/s compares directly
-//! with the matmul row.
+//! with the matmul row. The samplers use the grouped denoiser path (per-step and per-state terms
+//! computed once), and their FLOPs count only the per-latent work.
 
 use std::time::{Duration, Instant};
 
@@ -21,6 +22,22 @@ fn matmul_flops<T>(build: impl FnOnce(VarBuilder) -> candle_core::Result<T>, ski
         .iter()
         .filter(|(name, spec)| spec.shape.len() == 2 && !name.contains(skip) && name.ends_with("weight"))
         .map(|(_, spec)| 2.0 * (spec.shape[0] * spec.shape[1]) as f64)
+        .sum()
+}
+
+/// Per-row FLOPs of the grouped sampling path: the time embedding, the state embedding, the FiLM
+/// and state projections and the state half of each block's first Linear run once per step or
+/// once per state, not once per latent, and are left out.
+fn grouped_row_flops(cfg: &diar::models::DenoiserConfig) -> f64 {
+    record_parameters(|vb| Denoiser::new(cfg, vb))
+        .unwrap()
+        .iter()
+        .filter(|(name, spec)| spec.shape.len() == 2 && name.ends_with("weight"))
+        .filter(|(name, _)| !(name.starts_with("time.") || name.starts_with("state.") || name.contains(".film.") || name.contains(".state_proj.")))
+        .map(|(name, spec)| {
+            let f = 2.0 * (spec.shape[0] * spec.shape[1]) as f64;
+            if name.ends_with(".fc1.weight") && !name.contains("proj") { f / 2.0 } else { f }
+        })
         .sum()
 }
 
@@ -86,6 +103,12 @@ fn main() {
     row("denoiser forward, batch 500", 30, per_row * batch as f64, time(30, || {
         den.forward(&z, &steps, &s, None).unwrap();
     }));
+
+    let per_row_grouped = grouped_row_flops(&n.denoiser.config);
+    row("denoiser grouped forward, 1 state x 500", 30, per_row_grouped * batch as f64, time(30, || {
+        den.forward_grouped(&z, 250, &s.narrow(0, 0, 1).unwrap(), None).unwrap();
+    }));
+    let per_row = per_row_grouped;
 
     let state = Tensor::randn(0f32, 1.0, (1, 4), &dev).unwrap();
     let ddim = SamplerConfig::Ddim { steps: 10, eta: 0.0, extra_steps: 0 };

@@ -199,3 +199,19 @@ fn softplus_gelu_and_layer_norm_match_numpy_reference() {
     assert_close("layer_norm fused", &values(&norm.forward(&x).unwrap()), &want, 1e-5, 1e-5);
     assert_close("layer_norm diff", &values(&norm.forward_differentiable(&x).unwrap()), &want, 1e-5, 1e-5);
 }
+
+#[test]
+fn fast_gelu_matches_candle_gelu_erf_and_its_gradient() {
+    use candle_core::Var;
+    let xs: Vec<f32> = (0..4001).map(|i| -10.0 + i as f32 * 0.005).collect();
+    let x = Var::from_vec(xs.clone(), xs.len(), &Device::Cpu).unwrap();
+    let fast = diar::nn::gelu::gelu_erf(x.as_tensor()).unwrap();
+    let exact = x.as_tensor().gelu_erf().unwrap();
+    let want: Vec<f64> = values(&exact).iter().map(|&v| v as f64).collect();
+    assert_close("gelu", &values(&fast), &want, 2e-6, 1e-6);
+    let g_fast = fast.sum_all().unwrap().backward().unwrap();
+    let g_exact = exact.sum_all().unwrap().backward().unwrap();
+    let gf = values(g_fast.get(&x).unwrap());
+    let ge: Vec<f64> = values(g_exact.get(&x).unwrap()).iter().map(|&v| v as f64).collect();
+    assert_close("gelu'", &gf, &ge, 2e-6, 1e-5);
+}

@@ -23,7 +23,7 @@ impl Activation {
     pub fn apply(self, x: &Tensor) -> Result<Tensor> {
         match self {
             Self::Relu => x.relu(),
-            Self::GeluErf => x.gelu_erf(),
+            Self::GeluErf => super::gelu::gelu_erf(x),
             Self::GeluTanh => x.gelu(),
             Self::Silu => x.silu(),
         }

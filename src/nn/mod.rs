@@ -4,6 +4,7 @@
 
 pub mod activation;
 pub mod bigru;
+pub mod gelu;
 pub mod init;
 pub mod mlp;
 pub mod norm;

@@ -1,0 +1,99 @@
+//! A fast exact-GELU for the CPU.
+//!
+//! candle's `gelu_erf` evaluates a scalar `erf` per element and dominates the time of the MLPs
+//! here. This op computes `GELU(x) = x·Φ(x)`, `Φ(x) = ½(1 + erf(x/√2))`, with a branch-free
+//! polynomial erf the compiler vectorises: `erf(t) ≈ t·P(2t²/C² − 1)` for |t| ≤ C = 3.9 (t is
+//! clamped beyond, where |erf| = 1 to within 3.5e-8), P of degree 14 fitted in float64 by
+//! `scripts/fit_erf.py`; measured max |erf error| 3.2e-7 in f32 over [−8, 8]. The backward pass
+//! uses `GELU'(x) = Φ(x) + x·φ(x)`.
+
+use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor};
+
+/// Chebyshev-fitted coefficients, highest degree first (see `scripts/fit_erf.py`).
+const ERF_POLY: [f32; 15] = [
+    0.001_948_300_5,
+    -0.004_219_215,
+    0.001_816_456_6,
+    -0.002_949_935_6,
+    0.013_700_585,
+    -0.022_758_626,
+    0.029_055_711,
+    -0.041_454_52,
+    0.057_932_593,
+    -0.074_084_2,
+    0.090_665_75,
+    -0.109_506_115,
+    0.134_691_33,
+    -0.181_011_8,
+    0.362_583_97,
+];
+const CLAMP: f32 = 3.9;
+const FRAC_1_SQRT_2: f32 = std::f32::consts::FRAC_1_SQRT_2;
+
+/// erf(t), |error| ≤ 3.2e-7.
+#[inline(always)]
+pub fn erf_f32(t: f32) -> f32 {
+    let t = t.clamp(-CLAMP, CLAMP);
+    let s = (2.0 / (CLAMP * CLAMP)) * t * t - 1.0;
+    let mut acc = ERF_POLY[0];
+    for &c in &ERF_POLY[1..] {
+        acc = acc * s + c;
+    }
+    t * acc
+}
+
+#[inline(always)]
+fn phi_cdf(x: f32) -> f32 {
+    0.5 * (1.0 + erf_f32(x * FRAC_1_SQRT_2))
+}
+
+fn map_f32(storage: &CpuStorage, layout: &Layout, f: impl Fn(f32) -> f32) -> Result<(CpuStorage, Shape)> {
+    let CpuStorage::F32(data) = storage else {
+        candle_core::bail!("fast gelu supports f32 only")
+    };
+    let Some((start, end)) = layout.contiguous_offsets() else {
+        candle_core::bail!("fast gelu needs a contiguous input")
+    };
+    let out: Vec<f32> = data[start..end].iter().map(|&x| f(x)).collect();
+    Ok((CpuStorage::F32(out), layout.shape().clone()))
+}
+
+struct GeluErfFast;
+
+impl CustomOp1 for GeluErfFast {
+    fn name(&self) -> &'static str {
+        "gelu-erf-fast"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        map_f32(storage, layout, |x| x * phi_cdf(x))
+    }
+
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
+        let d = arg.contiguous()?.apply_op1_no_bwd(&GeluErfFastGrad)?;
+        Ok(Some(grad_res.mul(&d)?))
+    }
+}
+
+struct GeluErfFastGrad;
+
+impl CustomOp1 for GeluErfFastGrad {
+    fn name(&self) -> &'static str {
+        "gelu-erf-fast-grad"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        const INV_SQRT_2PI: f32 = 0.398_942_3;
+        map_f32(storage, layout, |x| phi_cdf(x) + x * INV_SQRT_2PI * (-0.5 * x * x).exp())
+    }
+}
+
+/// Exact (erf) GELU: the fast op on CPU f32 tensors, candle's `gelu_erf` elsewhere.
+/// Differentiable. Any shape.
+pub fn gelu_erf(x: &Tensor) -> Result<Tensor> {
+    if x.device().is_cpu() && x.dtype() == DType::F32 {
+        x.contiguous()?.apply_op1(GeluErfFast)
+    } else {
+        x.gelu_erf()
+    }
+}
