@@ -7,6 +7,17 @@ cd "$(dirname "$0")/.."
 
 export RAYON_NUM_THREADS="${RAYON_NUM_THREADS:-1}"
 
+# The HDF5 C library for the D4RL reader (training side only).
+if ! pkg-config --exists hdf5 2>/dev/null && ! [[ -f /usr/include/hdf5/serial/hdf5.h ]]; then
+  if [[ $(id -u) -eq 0 ]] && command -v apt-get >/dev/null; then
+    echo "== installing libhdf5-dev"
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libhdf5-dev pkg-config
+  else
+    echo "libhdf5-dev is missing: install it (apt-get install libhdf5-dev pkg-config)" >&2
+    exit 1
+  fi
+fi
+
 echo "== cargo test --release --workspace"
 cargo test --release --workspace
 

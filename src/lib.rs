@@ -20,6 +20,7 @@ pub mod diffusion;
 pub mod error;
 pub mod models;
 pub mod nn;
+pub mod planner;
 
 pub use bundle::{Bundle, Manifest};
 pub use error::{BundleError, Error, Result};

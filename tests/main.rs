@@ -11,4 +11,5 @@ mod common;
 mod bundle;
 mod golden;
 mod models;
+mod planner;
 mod sampler;

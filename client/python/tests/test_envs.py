@@ -1,0 +1,103 @@
+import numpy as np
+import pytest
+
+from diar_sim.controller import WaypointController
+from diar_sim.envs import make_eval_env, normalized_score, reference_score
+from diar_sim.mazes import get_maze
+
+
+def test_episode_length_no_termination_and_reward():
+    env = make_eval_env("umaze", seed=0)
+    obs, info = env.reset()
+    assert obs.shape == (4,) and obs.dtype == np.float64
+    rng = np.random.default_rng(1)
+    n, ret = 0, 0.0
+    truncated = False
+    while not truncated:
+        obs, r, terminated, truncated, info = env.step(rng.uniform(-1, 1, 2))
+        n += 1
+        assert terminated is False
+        # reward on the post-step observation, radius 0.5 around the fixed goal
+        assert r == float(np.linalg.norm(obs[:2] - env.goal) <= 0.5)
+        ret += r
+    assert n == 300
+    with pytest.raises(RuntimeError):
+        env.step(np.zeros(2))
+    for maze, horizon in (("medium", 600), ("large", 800)):
+        e = make_eval_env(maze, seed=0)
+        assert e.horizon == horizon
+        e.reset()
+        steps = 0
+        while True:
+            _, _, term, trunc, _ = e.step(np.zeros(2))
+            steps += 1
+            assert not term
+            if trunc:
+                break
+        assert steps == horizon
+
+
+def test_goal_stays_and_reward_continues_at_goal():
+    env = make_eval_env("umaze", seed=0)
+    spec = get_maze("umaze")
+    obs, _ = env.reset(options={"reset_cell": spec.goal_cell})
+    assert np.linalg.norm(obs[:2] - env.goal) <= 0.15
+    rewards = []
+    for _ in range(300):
+        obs, r, term, trunc, _ = env.step(-obs[2:] + 10 * (env.goal - obs[:2]))
+        rewards.append(r)
+    assert sum(rewards) == 300  # no termination, the goal never moves
+    np.testing.assert_allclose(env.goal, [-0.8, 0.8])
+
+
+def test_reset_distribution_and_seeding():
+    spec = get_maze("medium")
+    env = make_eval_env("medium", seed=5)
+    pts = spec.d4rl_to_xy(np.array(spec.free_cells, dtype=float))
+    first = []
+    for _ in range(50):
+        obs, _ = env.reset()
+        first.append(obs)
+        d = np.abs(pts - obs[:2]).max(axis=1)
+        assert d.min() <= 0.1 + 1e-9  # D4RL point of a free cell + U(-0.1, 0.1)
+        assert np.all(np.abs(obs[2:]) < 0.6)  # N(0, 0.1^2) velocities
+    other = make_eval_env("medium", seed=5)
+    np.testing.assert_array_equal(np.array(first[:5]), np.array([other.reset()[0] for _ in range(5)]))
+    np.testing.assert_array_equal(env.reset(seed=5)[0], first[0])
+
+
+def test_normalized_score():
+    assert normalized_score("umaze", 161.86) == pytest.approx(100.0)
+    assert normalized_score("umaze", 23.85) == pytest.approx(0.0)
+    assert normalized_score("medium", 277.39) == pytest.approx(100.0)
+    assert normalized_score("medium", 13.13) == pytest.approx(0.0)
+    assert normalized_score("large", 273.99) == pytest.approx(100.0)
+    assert normalized_score("large", 6.7) == pytest.approx(0.0)
+    assert normalized_score("large", 140.345) == pytest.approx(50.0)
+    assert normalized_score("umaze", 0.0) == pytest.approx(100 * -23.85 / (161.86 - 23.85))
+    assert make_eval_env("umaze").get_normalized_score(161.86) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("maze,episodes", [("umaze", 20), ("medium", 5), ("large", 5)])
+def test_controller_reaches_goal(maze, episodes):
+    env = make_eval_env(maze, seed=0)
+    ctrl = WaypointController(get_maze(maze), np.random.default_rng(0))
+    reached = 0
+    for _ in range(episodes):
+        obs, _ = env.reset()
+        ctrl.target_cell = None  # plan afresh each episode
+        hit = False
+        trunc = False
+        while not trunc:
+            a, _ = ctrl.get_action(obs[:2], obs[2:], env.goal)
+            obs, r, _, trunc, _ = env.step(a)
+            hit |= r > 0
+        reached += hit
+    assert reached >= 0.9 * episodes
+
+
+def test_reference_score_runs():
+    r = reference_score("umaze", episodes=3, seed=0)
+    assert r["episodes"] == 3 and len(r["returns"]) == 3
+    assert r["normalized_score"] == pytest.approx(normalized_score("umaze", r["mean_return"]))
+    assert all(0 <= x <= 300 for x in r["returns"])

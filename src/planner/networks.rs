@@ -1,0 +1,87 @@
+//! The network calls the planner makes, as a trait so tests can substitute hand-built doubles.
+
+use candle_core::{Module, Tensor};
+
+use crate::bundle::Bundle;
+use crate::diffusion::{SamplerConfig, SeededNoise, sample_latents};
+use crate::error::Result;
+
+/// What the planner needs from the trained networks. Every input and output is in the
+/// networks' (normalised) units.
+pub trait PolicyNetworks: Send + Sync {
+    /// Observation width.
+    fn obs_dim(&self) -> usize;
+    /// Action width.
+    fn act_dim(&self) -> usize;
+    /// Latent width.
+    fn latent_dim(&self) -> usize;
+    /// Skill horizon H.
+    fn horizon(&self) -> usize;
+
+    /// Samples `n` latents per state from μψ(z | s), one noise stream per state.
+    ///
+    /// # Shapes
+    /// `states`: (k, obs) → (k, n, latent).
+    fn sample_latents(
+        &self,
+        states: &Tensor,
+        n: usize,
+        sampler: &SamplerConfig,
+        guidance: f64,
+        noise: &mut [SeededNoise],
+    ) -> Result<Tensor>;
+
+    /// min(Q1, Q2) of every latent. (k, obs), (k, n, latent) → (k, n).
+    fn min_q(&self, states: &Tensor, latents: &Tensor) -> Result<Tensor>;
+
+    /// V(s). (B, obs) → (B,).
+    fn value(&self, states: &Tensor) -> Result<Tensor>;
+
+    /// Mean of the state decoder f(s_{t+H} | s_t, z). (B, obs), (B, latent) → (B, obs).
+    fn predict_future(&self, states: &Tensor, z: &Tensor) -> Result<Tensor>;
+
+    /// Mean of the policy decoder π(a | s, z). (B, obs), (B, latent) → (B, act).
+    fn policy_mean(&self, states: &Tensor, z: &Tensor) -> Result<Tensor>;
+}
+
+impl PolicyNetworks for Bundle {
+    fn obs_dim(&self) -> usize {
+        self.manifest.obs_dim
+    }
+    fn act_dim(&self) -> usize {
+        self.manifest.act_dim
+    }
+    fn latent_dim(&self) -> usize {
+        self.manifest.latent_dim
+    }
+    fn horizon(&self) -> usize {
+        self.manifest.horizon
+    }
+
+    fn sample_latents(
+        &self,
+        states: &Tensor,
+        n: usize,
+        sampler: &SamplerConfig,
+        guidance: f64,
+        noise: &mut [SeededNoise],
+    ) -> Result<Tensor> {
+        sample_latents(&self.denoiser, &self.schedule, sampler, states, n, guidance, noise)
+    }
+
+    fn min_q(&self, states: &Tensor, latents: &Tensor) -> Result<Tensor> {
+        Ok(self.q.min_q_grouped(states, latents)?)
+    }
+
+    fn value(&self, states: &Tensor) -> Result<Tensor> {
+        Ok(self.value.forward(states)?)
+    }
+
+    fn predict_future(&self, states: &Tensor, z: &Tensor) -> Result<Tensor> {
+        Ok(self.skill.predict_future(states, z)?.mean)
+    }
+
+    fn policy_mean(&self, states: &Tensor, z: &Tensor) -> Result<Tensor> {
+        Ok(self.skill.policy(states, z)?.mean)
+    }
+}

@@ -1,0 +1,98 @@
+//! Per-episode planner options.
+
+use serde::{Deserialize, Serialize};
+
+use crate::diffusion::{SamplerConfig, Schedule};
+use crate::error::{Error, Result};
+
+/// How an episode decides when to re-plan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// DIAR: Adaptive Revaluation on.
+    #[default]
+    Diar,
+    /// Execute every latent for H steps; V(ŝ_{t+H}) and V(s) are computed and reported only.
+    NoRevaluation,
+    /// LDCQ: execute every latent for H steps, rank by min(Q1, Q2), never evaluate V.
+    Ldcq,
+}
+
+impl Mode {
+    /// Parses `diar`, `no_revaluation`, `ldcq` (case-insensitive; `-` accepted for `_`).
+    pub fn parse(s: &str) -> Result<Self> {
+        match s.to_ascii_lowercase().replace('-', "_").as_str() {
+            "diar" => Ok(Self::Diar),
+            "no_revaluation" => Ok(Self::NoRevaluation),
+            "ldcq" => Ok(Self::Ldcq),
+            other => Err(Error::invalid("mode", format!("unknown mode {other:?} (diar, no_revaluation, ldcq)"))),
+        }
+    }
+
+    /// Whether V is evaluated at all.
+    pub fn uses_value(self) -> bool {
+        self != Self::Ldcq
+    }
+}
+
+/// The edge cases of Adaptive Revaluation that the paper leaves open.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct RevaluationOptions {
+    /// Apply the test right after a plan (h = 0: V(s_t) against V(ŝ_{t+H}) of the new plan) and
+    /// re-sample when it fails. Default true: Algorithm 2 runs its check at h = 0 too.
+    pub check_after_plan: bool,
+    /// Most re-samples one step may trigger (after the first plan of that step); then the plan
+    /// with the highest V(ŝ_{t+H}) found is kept. Default 2.
+    pub max_resamples: u32,
+    /// Re-plan only when V(s_now) > V(ŝ_{t+H}) + margin. Default 0 (the paper's rule).
+    pub margin: f64,
+    /// Do not re-plan for revaluation before this many steps of a plan were executed (0 = any
+    /// step). Default 0.
+    pub min_steps_between: usize,
+}
+
+impl Default for RevaluationOptions {
+    fn default() -> Self {
+        Self { check_after_plan: true, max_resamples: 2, margin: 0.0, min_steps_between: 0 }
+    }
+}
+
+/// Options of one episode; defaults come from the bundle's manifest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeOptions {
+    /// Latents sampled per plan.
+    pub num_samples: usize,
+    /// Sampler for the plans.
+    pub sampler: SamplerConfig,
+    /// Classifier-free guidance weight.
+    pub guidance_weight: f64,
+    /// Re-planning mode.
+    pub mode: Mode,
+    /// Revaluation edge cases.
+    pub revaluation: RevaluationOptions,
+}
+
+/// Upper bound on latents per plan (keeps a request's memory bounded).
+pub const MAX_NUM_SAMPLES: usize = 4096;
+
+impl EpisodeOptions {
+    /// Checks every option; errors name the field.
+    pub fn validate(&self, schedule: &Schedule) -> Result<()> {
+        if self.num_samples == 0 || self.num_samples > MAX_NUM_SAMPLES {
+            return Err(Error::invalid("num_samples", format!("must be in 1..={MAX_NUM_SAMPLES}, got {}", self.num_samples)));
+        }
+        self.sampler.validate(schedule)?;
+        if !self.guidance_weight.is_finite() || self.guidance_weight < 0.0 || self.guidance_weight > 100.0 {
+            return Err(Error::invalid("guidance_weight", format!("must be in [0, 100], got {}", self.guidance_weight)));
+        }
+        let r = &self.revaluation;
+        if !r.margin.is_finite() {
+            return Err(Error::invalid("revaluation.margin", "must be finite"));
+        }
+        if r.max_resamples > 64 {
+            return Err(Error::invalid("revaluation.max_resamples", format!("must be at most 64, got {}", r.max_resamples)));
+        }
+        Ok(())
+    }
+}

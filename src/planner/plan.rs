@@ -1,0 +1,211 @@
+//! The [`Planner`] and batched plan construction (Algorithm 2, lines 4–8).
+
+use std::sync::Arc;
+
+use candle_core::{Device, Tensor};
+
+use super::episode::Episode;
+use super::{EpisodeOptions, Mode, Normalizer, PolicyNetworks, RevaluationOptions};
+use crate::bundle::Bundle;
+use crate::diffusion::{Schedule, SeededNoise};
+use crate::error::{Error, Result};
+
+/// A plan for one state, in environment units, with every candidate (for the stateless Plan API).
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// Sampled latents, (n, latent) row-major.
+    pub latents: Vec<f32>,
+    /// min(Q1, Q2) of each latent, length n.
+    pub q: Vec<f32>,
+    /// Index of the chosen latent (argmax of `q`).
+    pub best: usize,
+    /// The chosen latent z*.
+    pub z: Vec<f32>,
+    /// Predicted state after H steps, ŝ_{t+H} = f(s_t, z*) (decoder mean), de-normalised.
+    pub predicted_future: Vec<f32>,
+    /// V(ŝ_{t+H}), unless the mode never evaluates V.
+    pub v_future: Option<f32>,
+    /// The first action π(a | s_t, z*) (mean), de-normalised and clipped.
+    pub first_action: Vec<f32>,
+    /// Best Q.
+    pub q_best: f32,
+    /// Standard deviation of the n Q values.
+    pub q_spread: f32,
+}
+
+/// A plan in network units, as the episode keeps it.
+#[derive(Debug, Clone)]
+pub(crate) struct PlanCore {
+    pub z: Vec<f32>,
+    pub future: Vec<f32>,
+    pub v_future: Option<f32>,
+    pub q_best: f32,
+    pub q_spread: f32,
+    pub candidates: Option<(Vec<f32>, Vec<f32>, usize)>,
+}
+
+/// The immutable networks of a bundle plus everything needed to turn them into decisions;
+/// shared (through an `Arc`) by all episodes of that bundle.
+#[derive(Debug)]
+pub struct Planner<M: PolicyNetworks = Bundle> {
+    nets: M,
+    normalizer: Normalizer,
+    defaults: EpisodeOptions,
+    schedule: Schedule,
+    device: Device,
+}
+
+impl Planner<Bundle> {
+    /// A planner over a loaded bundle, with the manifest's planner defaults and
+    /// [`RevaluationOptions::default`].
+    pub fn from_bundle(bundle: Bundle) -> Result<Self> {
+        let m = &bundle.manifest;
+        let defaults = EpisodeOptions {
+            num_samples: m.planner.num_samples,
+            sampler: m.planner.sampler.clone(),
+            guidance_weight: m.planner.guidance_weight,
+            mode: Mode::Diar,
+            revaluation: RevaluationOptions::default(),
+        };
+        let normalizer = Normalizer::from_manifest(m);
+        let schedule = bundle.schedule.clone();
+        Self::new(bundle, normalizer, defaults, schedule, Device::Cpu)
+    }
+}
+
+impl<M: PolicyNetworks> Planner<M> {
+    /// A planner over any [`PolicyNetworks`].
+    pub fn new(nets: M, normalizer: Normalizer, defaults: EpisodeOptions, schedule: Schedule, device: Device) -> Result<Self> {
+        if normalizer.obs_dim() != nets.obs_dim() {
+            return Err(Error::Config("normaliser and networks disagree on obs_dim".into()));
+        }
+        defaults.validate(&schedule)?;
+        Ok(Self { nets, normalizer, defaults, schedule, device })
+    }
+
+    /// The networks.
+    pub fn networks(&self) -> &M {
+        &self.nets
+    }
+
+    /// The default episode options.
+    pub fn defaults(&self) -> &EpisodeOptions {
+        &self.defaults
+    }
+
+    /// The normaliser.
+    pub fn normalizer(&self) -> &Normalizer {
+        &self.normalizer
+    }
+
+    /// The diffusion schedule (for validating sampler options).
+    pub fn schedule(&self) -> &Schedule {
+        &self.schedule
+    }
+
+    /// Starts an episode with `options` (validated) and a seed for all its sampling.
+    pub fn start_episode(self: &Arc<Self>, options: EpisodeOptions, seed: u64) -> Result<Episode<M>> {
+        options.validate(&self.schedule)?;
+        Ok(Episode::new(Arc::clone(self), options, seed))
+    }
+
+    pub(crate) fn tensor(&self, rows: &[&[f32]], width: usize) -> Result<Tensor> {
+        let flat: Vec<f32> = rows.iter().flat_map(|r| r.iter().copied()).collect();
+        Ok(Tensor::from_vec(flat, (rows.len(), width), &self.device)?)
+    }
+
+    /// Plans for `k` normalised states that share `opts`, one noise stream each, in one batched
+    /// pass through every network.
+    pub(crate) fn plan_normalized(
+        &self,
+        states: &[&[f32]],
+        opts: &EpisodeOptions,
+        noise: &mut [SeededNoise],
+        keep_candidates: bool,
+    ) -> Result<Vec<PlanCore>> {
+        let (k, obs, latent) = (states.len(), self.nets.obs_dim(), self.nets.latent_dim());
+        let st = self.tensor(states, obs)?;
+        let lat = self.nets.sample_latents(&st, opts.num_samples, &opts.sampler, opts.guidance_weight, noise)?;
+        let q = self.nets.min_q(&st, &lat)?.to_vec2::<f32>()?;
+        let lat_rows = lat.to_vec3::<f32>()?;
+        let mut best = Vec::with_capacity(k);
+        for (i, qs) in q.iter().enumerate() {
+            let b = argmax(qs).ok_or_else(|| Error::Config(format!("every Q value of state {i} is non-finite")))?;
+            best.push(b);
+        }
+        let zs: Vec<&[f32]> = best.iter().enumerate().map(|(i, &b)| lat_rows[i][b].as_slice()).collect();
+        let zt = self.tensor(&zs, latent)?;
+        let future = self.nets.predict_future(&st, &zt)?;
+        let v_future = if opts.mode.uses_value() { Some(self.nets.value(&future)?.to_vec1::<f32>()?) } else { None };
+        let future = future.to_vec2::<f32>()?;
+        Ok((0..k)
+            .map(|i| {
+                let qs = &q[i];
+                PlanCore {
+                    z: zs[i].to_vec(),
+                    future: future[i].clone(),
+                    v_future: v_future.as_ref().map(|v| v[i]),
+                    q_best: qs[best[i]],
+                    q_spread: std_dev(qs),
+                    candidates: keep_candidates.then(|| (lat_rows[i].concat(), qs.clone(), best[i])),
+                }
+            })
+            .collect())
+    }
+
+    /// Stateless planning for raw observations (one seed each): every candidate, the choice,
+    /// the predicted future state, its value and the first action.
+    pub fn plan(&self, observations: &[&[f32]], opts: &EpisodeOptions, seeds: &[u64]) -> Result<Vec<Plan>> {
+        opts.validate(&self.schedule)?;
+        if observations.is_empty() || observations.len() != seeds.len() {
+            return Err(Error::invalid("observations", "need one seed per observation and at least one observation"));
+        }
+        let norm: Vec<Vec<f32>> = observations.iter().map(|o| self.normalizer.observation(o)).collect::<Result<_>>()?;
+        let rows: Vec<&[f32]> = norm.iter().map(Vec::as_slice).collect();
+        let mut noise: Vec<SeededNoise> = seeds.iter().map(|&s| SeededNoise::new(s)).collect();
+        let cores = self.plan_normalized(&rows, opts, &mut noise, true)?;
+        let zs: Vec<&[f32]> = cores.iter().map(|c| c.z.as_slice()).collect();
+        let actions = self
+            .nets
+            .policy_mean(&self.tensor(&rows, self.nets.obs_dim())?, &self.tensor(&zs, self.nets.latent_dim())?)?
+            .to_vec2::<f32>()?;
+        Ok(cores
+            .into_iter()
+            .zip(actions)
+            .map(|(c, a)| {
+                let (latents, q, best) = c.candidates.expect("requested above. This is a bug.");
+                Plan {
+                    latents,
+                    q,
+                    best,
+                    z: c.z,
+                    predicted_future: self.normalizer.denormalize_observation(&c.future),
+                    v_future: c.v_future,
+                    first_action: self.normalizer.action(&a),
+                    q_best: c.q_best,
+                    q_spread: c.q_spread,
+                }
+            })
+            .collect())
+    }
+}
+
+/// Index of the largest finite value (first on ties); `None` when none is finite.
+pub(crate) fn argmax(v: &[f32]) -> Option<usize> {
+    let mut best: Option<(usize, f32)> = None;
+    for (i, &x) in v.iter().enumerate() {
+        if x.is_finite() && best.is_none_or(|(_, b)| x > b) {
+            best = Some((i, x));
+        }
+    }
+    best.map(|(i, _)| i)
+}
+
+fn std_dev(v: &[f32]) -> f32 {
+    let finite: Vec<f64> = v.iter().filter(|x| x.is_finite()).map(|&x| x as f64).collect();
+    if finite.len() < 2 {
+        return 0.0;
+    }
+    let mean = finite.iter().sum::<f64>() / finite.len() as f64;
+    (finite.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / finite.len() as f64).sqrt() as f32
+}
