@@ -14,6 +14,9 @@ pub enum Error {
     /// A model bundle could not be loaded or saved.
     #[error(transparent)]
     Bundle(#[from] BundleError),
+    /// A dataset could not be read or indexed.
+    #[error(transparent)]
+    Data(#[from] crate::data::DataError),
     /// A caller-supplied value is invalid (wrong length, NaN, out of range, ...).
     #[error("invalid {field}: {reason}")]
     InvalidInput {

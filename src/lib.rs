@@ -16,11 +16,13 @@
 #![warn(missing_docs)]
 
 pub mod bundle;
+pub mod data;
 pub mod diffusion;
 pub mod error;
 pub mod models;
 pub mod nn;
 pub mod planner;
+pub mod train;
 
 pub use bundle::{Bundle, Manifest};
 pub use error::{BundleError, Error, Result};

@@ -9,7 +9,9 @@
 mod common;
 
 mod bundle;
+mod data;
 mod golden;
 mod models;
 mod planner;
 mod sampler;
+mod train;

@@ -1,0 +1,201 @@
+//! `diar`: train DIAR models and inspect bundles.
+//!
+//! ```text
+//! diar train {vae|diffusion|qv|all} --dataset FILE.hdf5 --out RUN_DIR [--preset paper|cpu]
+//!            [--config train.toml] [--resume] [--seed S] [--set key.path=value]...
+//! diar config [--preset P] [--set ...]          print the resolved configuration as TOML
+//! diar inspect BUNDLE_DIR                        verify a bundle and print its manifest summary
+//! ```
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand, ValueEnum};
+use diar::train::run::Progress;
+use diar::train::{Stages, TrainConfig};
+use indicatif::{ProgressBar, ProgressStyle};
+
+#[derive(Parser)]
+#[command(name = "diar", version, about = "Train DIAR models and inspect bundles")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum StageArg {
+    Vae,
+    Diffusion,
+    Qv,
+    All,
+}
+
+#[derive(clap::Args)]
+struct ConfigArgs {
+    /// Hyper-parameter preset.
+    #[arg(long, default_value = "cpu", value_parser = ["paper", "cpu"])]
+    preset: String,
+    /// TOML file overriding the preset (any subset of the keys `diar config` prints).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Seed of every random choice.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Bundle name (default: derived from the dataset file name).
+    #[arg(long)]
+    name: Option<String>,
+    /// Override any hyper-parameter: `--set qv.steps=5000 --set vae.adam.lr=1e-4`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train one stage or all three.
+    Train {
+        /// Stage(s) to train.
+        stage: StageArg,
+        /// D4RL-format HDF5 dataset.
+        #[arg(long)]
+        dataset: PathBuf,
+        /// Run directory (checkpoints, metrics, weights, bundle/).
+        #[arg(long)]
+        out: PathBuf,
+        /// Continue from the run directory's checkpoints.
+        #[arg(long)]
+        resume: bool,
+        #[command(flatten)]
+        cfg: ConfigArgs,
+    },
+    /// Print the resolved configuration (TOML).
+    Config {
+        #[command(flatten)]
+        cfg: ConfigArgs,
+    },
+    /// Verify a bundle and summarise its manifest.
+    Inspect {
+        /// Bundle directory.
+        bundle: PathBuf,
+    },
+}
+
+fn resolve(args: &ConfigArgs) -> Result<TrainConfig> {
+    let mut cfg = TrainConfig::preset(&args.preset).context("unknown preset")?;
+    if let Some(path) = &args.config {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let patch: toml::Value = toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+        let mut base = serde_json::to_value(&cfg)?;
+        merge(&mut base, serde_json::to_value(patch)?);
+        cfg = serde_json::from_value(base).with_context(|| format!("applying {}", path.display()))?;
+    }
+    if let Some(seed) = args.seed {
+        cfg.seed = seed;
+    }
+    if let Some(name) = &args.name {
+        cfg.name = name.clone();
+    }
+    for o in &args.overrides {
+        cfg.apply_override(o)?;
+    }
+    Ok(cfg)
+}
+
+fn merge(base: &mut serde_json::Value, patch: serde_json::Value) {
+    match (base, patch) {
+        (serde_json::Value::Object(b), serde_json::Value::Object(p)) => {
+            for (k, v) in p {
+                merge(b.entry(k).or_insert(serde_json::Value::Null), v);
+            }
+        }
+        (b, p) => *b = p,
+    }
+}
+
+/// Progress bars with ETA and live losses.
+struct Bars {
+    bar: Option<ProgressBar>,
+}
+
+impl Progress for Bars {
+    fn stage_start(&mut self, stage: &str, total: u64, start: u64) {
+        let bar = ProgressBar::new(total);
+        bar.set_style(
+            ProgressStyle::with_template("{prefix:>9} [{elapsed_precise}] {wide_bar} {pos}/{len} ({per_sec}, ETA {eta}) {msg}")
+                .expect("valid template")
+                .progress_chars("=> "),
+        );
+        bar.set_prefix(stage.to_string());
+        bar.set_position(start);
+        bar.enable_steady_tick(Duration::from_millis(500));
+        self.bar = Some(bar);
+    }
+
+    fn step(&mut self, step: u64, metrics: &[(&str, f64)]) {
+        if let Some(bar) = &self.bar {
+            bar.set_position(step);
+            if step % 10 == 0 {
+                let msg: Vec<String> =
+                    metrics.iter().filter(|(k, _)| *k != "elapsed_s").take(5).map(|(k, v)| format!("{k}={v:.4}")).collect();
+                bar.set_message(msg.join(" "));
+            }
+        }
+    }
+
+    fn message(&mut self, msg: &str) {
+        match &self.bar {
+            Some(bar) => bar.println(msg),
+            None => eprintln!("{msg}"),
+        }
+    }
+
+    fn stage_end(&mut self) {
+        if let Some(bar) = self.bar.take() {
+            bar.finish();
+        }
+    }
+}
+
+fn main() -> Result<()> {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // SAFETY: no other thread exists yet.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", "2") };
+    }
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Train { stage, dataset, out, resume, cfg } => {
+            let mut config = resolve(&cfg)?;
+            let stem = dataset.file_stem().and_then(|s| s.to_str()).unwrap_or("dataset").to_string();
+            if cfg.name.is_none() {
+                // maze2d-umaze-v1 → maze2d-umaze
+                config.name = stem.trim_end_matches(|c: char| c.is_ascii_digit()).trim_end_matches("-v").to_string();
+            }
+            let t = std::time::Instant::now();
+            let data = diar::data::d4rl::read_d4rl(&dataset).with_context(|| format!("reading {}", dataset.display()))?;
+            eprintln!("{}: {} transitions, obs {}, act {} (read in {:.1} s)", dataset.display(), data.len(), data.obs_dim(), data.act_dim(), t.elapsed().as_secs_f64());
+            let stages = match stage {
+                StageArg::Vae => Stages::Vae,
+                StageArg::Diffusion => Stages::Diffusion,
+                StageArg::Qv => Stages::Qv,
+                StageArg::All => Stages::All,
+            };
+            let manifest = diar::train::train(&config, &data, &stem, &out, stages, resume, &mut Bars { bar: None })?;
+            eprintln!("bundle written: {} ({})", out.join("bundle").display(), manifest.provenance.notes);
+        }
+        Command::Config { cfg } => {
+            let config = resolve(&cfg)?;
+            print!("{}", toml::to_string_pretty(&config)?);
+        }
+        Command::Inspect { bundle } => {
+            let b = diar::Bundle::load(&bundle, &candle_core::Device::Cpu)?;
+            let m = &b.manifest;
+            println!("{} {} — obs {}, act {}, H {}, latent {}, T {}", m.name, m.version, m.obs_dim, m.act_dim, m.horizon, m.latent_dim, m.diffusion.steps);
+            println!("dataset: {} ({} transitions)", m.dataset.name, m.dataset.transitions);
+            println!("provenance: {}", m.provenance.notes);
+            if m.name.is_empty() {
+                bail!("bundle has no name");
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,370 @@
+//! Training configuration: every hyper-parameter of the three stages, with the paper's values
+//! (`paper` preset, Appendix A tables) and a `cpu` preset sized for a 2-core machine.
+
+use serde::{Deserialize, Serialize};
+
+use super::adam::AdamConfig;
+use crate::data::SplitMode;
+use crate::diffusion::{SamplerConfig, ScheduleConfig, Variance};
+use crate::models::{DenoiserConfig, PriorTransformerConfig, QConfig, SkillConfig, ValueConfig};
+
+/// How trajectories are split before windowing (see [`crate::data::SplitMode`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Split {
+    /// Windows may cross timeouts (maze2d's one continuous trajectory, as LDCQ).
+    #[default]
+    Continuous,
+    /// No window crosses a terminal or a timeout.
+    CutAtTimeouts,
+}
+
+impl From<Split> for SplitMode {
+    fn from(s: Split) -> Self {
+        match s {
+            Split::Continuous => SplitMode::Continuous,
+            Split::CutAtTimeouts => SplitMode::CutAtTimeouts,
+        }
+    }
+}
+
+/// Data handling shared by the stages.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct DataConfig {
+    /// Segment length H (maze2d 30, antmaze/kitchen 20).
+    pub horizon: usize,
+    /// Discount inside a segment's return R = Σ_{j<H} γ^j r_{t+j}.
+    pub gamma: f64,
+    /// Trajectory splitting.
+    pub split: Split,
+    /// Fraction of segments held out for validation.
+    pub val_fraction: f64,
+}
+
+impl Default for DataConfig {
+    fn default() -> Self {
+        Self { horizon: 30, gamma: 0.995, split: Split::Continuous, val_fraction: 0.05 }
+    }
+}
+
+/// Network configurations (obs/act dims are filled in from the dataset).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default)]
+pub struct ModelsConfig {
+    /// β-VAE.
+    pub skill: SkillConfig,
+    /// Transformer prior (VAE auxiliary loss L4).
+    pub prior: PriorTransformerConfig,
+    /// Latent denoiser.
+    pub denoiser: DenoiserConfig,
+    /// Twin Q.
+    pub q: QConfig,
+    /// V.
+    pub value: ValueConfig,
+    /// Latent diffusion schedule (paper: T = 500).
+    pub schedule: ScheduleConfig,
+    /// Diffusion steps of the VAE's transformer prior (paper: 200).
+    pub prior_steps: usize,
+}
+
+/// Stage 1: β-VAE + transformer diffusion prior (Algorithm 3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct VaeStage {
+    /// Passes over the training segments.
+    pub epochs: f64,
+    /// Cap on optimiser steps (0 = none).
+    pub max_steps: u64,
+    /// Batch size.
+    pub batch: usize,
+    /// Optimiser.
+    pub adam: AdamConfig,
+    /// KL weight β.
+    pub beta: f64,
+    /// Min-SNR γ of the prior's loss.
+    pub min_snr_gamma: f64,
+    /// Feed the state decoder a detached z (LDCQ), so its loss does not shape the encoder.
+    pub detach_state_decoder: bool,
+    /// Train the prior on a detached z (LDCQ) instead of letting L4 reach the encoder.
+    pub prior_detach_z: bool,
+    /// Validation every this many steps.
+    pub eval_every: u64,
+    /// Checkpoint every this many steps.
+    pub checkpoint_every: u64,
+}
+
+impl Default for VaeStage {
+    fn default() -> Self {
+        Self {
+            epochs: 100.0,
+            max_steps: 0,
+            batch: 128,
+            adam: AdamConfig { lr: 5e-5, ..Default::default() },
+            beta: 0.1,
+            min_snr_gamma: 5.0,
+            detach_state_decoder: true,
+            prior_detach_z: true,
+            eval_every: 500,
+            checkpoint_every: 2000,
+        }
+    }
+}
+
+/// Stage 2: latent diffusion model (Algorithm 4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct DiffusionStage {
+    /// Passes over the encoded latents.
+    pub epochs: f64,
+    /// Cap on optimiser steps (0 = none).
+    pub max_steps: u64,
+    /// Batch size.
+    pub batch: usize,
+    /// Optimiser.
+    pub adam: AdamConfig,
+    /// Probability of dropping the state condition (classifier-free guidance training).
+    pub drop_prob: f64,
+    /// Min-SNR γ.
+    pub min_snr_gamma: f64,
+    /// Encode every `encode_stride`-th segment (1 = all, as the paper).
+    pub encode_stride: usize,
+    /// Validation every this many steps.
+    pub eval_every: u64,
+    /// Checkpoint every this many steps.
+    pub checkpoint_every: u64,
+}
+
+impl Default for DiffusionStage {
+    fn default() -> Self {
+        Self {
+            epochs: 450.0,
+            max_steps: 0,
+            batch: 128,
+            adam: AdamConfig { lr: 1e-4, ..Default::default() },
+            drop_prob: 0.1,
+            min_snr_gamma: 5.0,
+            encode_stride: 1,
+            eval_every: 1000,
+            checkpoint_every: 5000,
+        }
+    }
+}
+
+/// How the discount applies to the bootstrap of one H-step segment.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum SegmentDiscount {
+    /// γ once per segment (LDCQ's code; the paper's Eq. 8 as written).
+    #[default]
+    PerSegment,
+    /// γ^H per segment (a step-level discount).
+    PerStep,
+}
+
+/// Which states the V update uses (the paper is ambiguous).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ValueStates {
+    /// s_t with latents sampled at s_t (Eq. 7).
+    #[default]
+    Current,
+    /// s_{t+H} with latents sampled at s_{t+H} (Algorithm 1).
+    Next,
+}
+
+/// Stage 3: Q and V (Algorithm 1, Eq. 7–9).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct QvStage {
+    /// Optimiser steps.
+    pub steps: u64,
+    /// Batch size.
+    pub batch: usize,
+    /// Optimiser of the Q heads and of V.
+    pub adam: AdamConfig,
+    /// Discount γ.
+    pub gamma: f64,
+    /// γ per segment or γ^H.
+    pub discount: SegmentDiscount,
+    /// Target-network update: θ̄ ← ρ·θ̄ + (1 − ρ)·θ.
+    pub polyak: f64,
+    /// Expectile τ of the V loss.
+    pub expectile: f64,
+    /// PER exponent α.
+    pub per_alpha: f64,
+    /// PER β at the start (annealed linearly to `per_beta_end`).
+    pub per_beta_start: f64,
+    /// PER β at the end.
+    pub per_beta_end: f64,
+    /// Latents per state for the V target (paper: 500).
+    pub num_latents: usize,
+    /// Sampler drawing those latents (paper: DDPM with 5 extra steps).
+    pub sampler: SamplerConfig,
+    /// States in the precomputed latent pool (0 = every buffer state).
+    pub pool_states: usize,
+    /// V update states.
+    pub value_states: ValueStates,
+    /// Build the replay buffer from every `buffer_stride`-th segment.
+    pub buffer_stride: usize,
+    /// StepLR: multiply the learning rate by `lr_gamma` every `lr_step_every` steps (0 = off).
+    pub lr_step_every: u64,
+    /// StepLR factor.
+    pub lr_gamma: f64,
+    /// Validation/logging every this many steps.
+    pub eval_every: u64,
+    /// Checkpoint every this many steps.
+    pub checkpoint_every: u64,
+}
+
+impl Default for QvStage {
+    fn default() -> Self {
+        Self {
+            steps: 100_000,
+            batch: 128,
+            adam: AdamConfig { lr: 5e-4, clip_grad_norm: 1.0, ..Default::default() },
+            gamma: 0.995,
+            discount: SegmentDiscount::PerSegment,
+            polyak: 0.995,
+            expectile: 0.9,
+            per_alpha: 0.7,
+            per_beta_start: 0.3,
+            per_beta_end: 1.0,
+            num_latents: 500,
+            sampler: SamplerConfig::Ddpm { extra_steps: 5, variance: Variance::Beta },
+            pool_states: 0,
+            value_states: ValueStates::Current,
+            buffer_stride: 1,
+            lr_step_every: 50 * 7800,
+            lr_gamma: 0.3,
+            eval_every: 1000,
+            checkpoint_every: 5000,
+        }
+    }
+}
+
+/// The whole training run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct TrainConfig {
+    /// Name of the bundle written (e.g. `maze2d-umaze`).
+    pub name: String,
+    /// Seed of every random choice (initialisation, batches, noise).
+    pub seed: u64,
+    /// Data handling.
+    pub data: DataConfig,
+    /// Networks.
+    pub models: ModelsConfig,
+    /// Stage 1.
+    pub vae: VaeStage,
+    /// Stage 2.
+    pub diffusion: DiffusionStage,
+    /// Stage 3.
+    pub qv: QvStage,
+    /// Planner defaults written into the bundle.
+    pub planner: crate::bundle::PlannerDefaults,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self::paper()
+    }
+}
+
+impl TrainConfig {
+    /// The paper's hyper-parameters (Appendix A).
+    pub fn paper() -> Self {
+        let mut models = ModelsConfig { prior_steps: 200, ..Default::default() };
+        models.schedule.steps = 500;
+        Self {
+            name: "diar".into(),
+            seed: 0,
+            data: DataConfig::default(),
+            models,
+            vae: VaeStage::default(),
+            diffusion: DiffusionStage::default(),
+            qv: QvStage::default(),
+            planner: crate::bundle::PlannerDefaults {
+                num_samples: 500,
+                sampler: SamplerConfig::Ddpm { extra_steps: 5, variance: Variance::Beta },
+                guidance_weight: 0.0,
+            },
+        }
+    }
+
+    /// Same architecture, budgets sized for a 2-core CPU (under two hours for maze2d-umaze):
+    /// fewer steps and smaller VAE batches, higher learning rates to match, strided segments for
+    /// the encoded diffusion data and the replay buffer, latents for the V target from a DDIM-10
+    /// pool, and a DDIM-10 planner default. Every deviation from `paper` is listed here.
+    pub fn cpu() -> Self {
+        let mut c = Self::paper();
+        // Measured on the 2-core machine: a batch-128 VAE step costs ~1.1-1.4 s (the biGRU over
+        // H = 30 is compute-bound), batch 64 ~0.55 s; a denoiser step ~0.06 s; a Q/V step ~0.14 s.
+        c.vae.batch = 64;
+        c.vae.max_steps = 3_000;
+        c.vae.adam.lr = 5e-4;
+        c.vae.eval_every = 250;
+        c.vae.checkpoint_every = 250;
+        c.diffusion.max_steps = 15_000;
+        c.diffusion.adam.lr = 5e-4;
+        c.diffusion.encode_stride = 8;
+        c.diffusion.eval_every = 1000;
+        c.diffusion.checkpoint_every = 1000;
+        c.qv.steps = 15_000;
+        c.qv.num_latents = 32;
+        c.qv.sampler = SamplerConfig::Ddim { steps: 10, eta: 0.0, extra_steps: 0 };
+        c.qv.pool_states = 8_192;
+        c.qv.buffer_stride = 8;
+        c.qv.lr_step_every = 6_000;
+        c.qv.eval_every = 1000;
+        c.qv.checkpoint_every = 1000;
+        c.planner.num_samples = 500;
+        c.planner.sampler = SamplerConfig::Ddim { steps: 10, eta: 0.0, extra_steps: 0 };
+        c
+    }
+
+    /// A preset by name (`paper`, `cpu`).
+    pub fn preset(name: &str) -> Option<Self> {
+        match name {
+            "paper" => Some(Self::paper()),
+            "cpu" => Some(Self::cpu()),
+            _ => None,
+        }
+    }
+
+    /// Applies `path=value` overrides (`qv.steps=500`, `vae.adam.lr=1e-4`, `data.split="cut_at_timeouts"`);
+    /// the value is parsed as JSON, falling back to a string.
+    pub fn apply_override(&mut self, spec: &str) -> crate::Result<()> {
+        let (path, raw) = spec
+            .split_once('=')
+            .ok_or_else(|| crate::Error::invalid("override", format!("expected key.path=value, got {spec:?}")))?;
+        let value: serde_json::Value =
+            serde_json::from_str(raw).unwrap_or_else(|_| serde_json::Value::String(raw.to_string()));
+        let mut root = serde_json::to_value(&*self).map_err(|e| crate::Error::Config(e.to_string()))?;
+        let mut node = &mut root;
+        for key in path.split('.') {
+            node = node
+                .get_mut(key)
+                .ok_or_else(|| crate::Error::invalid("override", format!("unknown key {path:?}")))?;
+        }
+        *node = value;
+        *self = serde_json::from_value(root).map_err(|e| crate::Error::invalid("override", format!("{path}: {e}")))?;
+        Ok(())
+    }
+
+    /// Fills the dataset-dependent dims into every network config.
+    pub fn set_dims(&mut self, obs_dim: usize, act_dim: usize) {
+        let m = &mut self.models;
+        let l = m.skill.latent_dim;
+        m.skill.obs_dim = obs_dim;
+        m.skill.act_dim = act_dim;
+        m.skill.horizon = self.data.horizon;
+        m.prior.obs_dim = obs_dim;
+        m.prior.latent_dim = l;
+        m.denoiser.obs_dim = obs_dim;
+        m.denoiser.latent_dim = l;
+        m.q.obs_dim = obs_dim;
+        m.q.latent_dim = l;
+        m.value.obs_dim = obs_dim;
+    }
+}

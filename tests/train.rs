@@ -1,0 +1,193 @@
+//! Training: losses, PER, Adam, and each stage learning on tiny data; exact resume.
+
+use std::path::Path;
+
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::VarMap;
+use diar::data::Dataset;
+use diar::train::adam::{Adam, AdamConfig};
+use diar::train::per::PrioritizedReplay;
+use diar::train::run::{Silent, load_tensors, read_metrics};
+use diar::train::{Stages, TrainConfig};
+use rand::SeedableRng;
+
+use crate::common::{arr, assert_close, reference, tensor, values};
+
+#[test]
+fn expectile_loss_matches_numpy_reference() {
+    let e = &reference()["losses"]["expectile"];
+    let got = diar::train::losses::expectile(&tensor(&e["u"]), e["tau"].as_f64().unwrap()).unwrap();
+    assert_close("expectile", &values(&got), &arr(&e["value"]).1, 1e-6, 1e-6);
+}
+
+#[test]
+fn adam_matches_the_closed_form_first_steps() {
+    let vm = VarMap::new();
+    let w = vm.get(3, "w", candle_nn::Init::Const(1.0), DType::F32, &Device::Cpu).unwrap();
+    let mut opt = Adam::new(&vm, AdamConfig { lr: 0.1, ..Default::default() }).unwrap();
+    // loss = Σ c·w with c = (1, −2, 3): gradient c; Adam's first step moves each weight by −lr·sign(c).
+    let c = Tensor::new(&[1f32, -2.0, 3.0], &Device::Cpu).unwrap();
+    opt.backward_step(&(&w * &c).unwrap().sum_all().unwrap()).unwrap();
+    assert_close("step 1", &values(&w), &[0.9, 1.1, 0.9], 1e-6, 0.0);
+    opt.backward_step(&(&w * &c).unwrap().sum_all().unwrap()).unwrap();
+    assert_close("step 2", &values(&w), &[0.8, 1.2, 0.8], 1e-5, 0.0);
+    // State round trip.
+    let (state, step) = opt.state();
+    let mut opt2 = Adam::new(&vm, AdamConfig { lr: 0.1, ..Default::default() }).unwrap();
+    opt2.load_state(&state, step).unwrap();
+    assert_eq!(opt2.steps(), 2);
+    let _ = Var::from_tensor(&w).unwrap();
+}
+
+#[test]
+fn prioritized_replay_samples_in_proportion_and_weights_correct_it() {
+    let mut per = PrioritizedReplay::new(4, 1.0, 1.0);
+    per.update(&[0, 1, 2, 3], &[1.0, 1.0, 1.0, 7.0]);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let mut counts = [0usize; 4];
+    for _ in 0..500 {
+        let (idx, w) = per.sample(20, 0.5, &mut rng);
+        for (&i, &wi) in idx.iter().zip(&w) {
+            counts[i] += 1;
+            // w_i = (N·P_i)^−β / max: (4·0.7)^−½ / (4·0.1)^−½ = √(1/7) for item 3, 1 for the rest
+            // (every batch of 20 holds a low-priority item).
+            let want = if i == 3 { (1.0f32 / 7.0).sqrt() } else { 1.0 };
+            assert!((wi - want).abs() < 1e-3, "weight of {i}: {wi} vs {want}");
+        }
+    }
+    let total: usize = counts.iter().sum();
+    let p3 = counts[3] as f64 / total as f64;
+    assert!((p3 - 0.7).abs() < 0.03, "item 3 drawn {p3}, expected 0.7");
+    // Saved priorities restore the same distribution.
+    let mut other = PrioritizedReplay::new(4, 1.0, 1.0);
+    other.restore(&per.priorities(), per.max_priority());
+    assert_eq!(other.priorities(), per.priorities());
+}
+
+/// A point mass on a line moving toward x = 1 with noisy actions; reward 1 within 0.1 of it.
+fn tiny_dataset() -> Dataset {
+    let n = 1500;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let (mut obs, mut act, mut rew) = (Vec::new(), Vec::new(), Vec::new());
+    let mut timeouts = vec![false; n];
+    let (mut x, mut v) = (0.0f32, 0.0f32);
+    for t in 0..n {
+        if t % 100 == 99 {
+            timeouts[t] = true;
+        }
+        if t % 100 == 0 {
+            x = rand::Rng::random_range(&mut rng, -1.0..1.0);
+            v = 0.0;
+        }
+        let a = (2.0 * (1.0 - x) - v + rand::Rng::random_range(&mut rng, -0.3..0.3)).clamp(-1.0, 1.0);
+        obs.extend([x, v]);
+        act.push(a);
+        rew.push(if (x - 1.0).abs() < 0.1 { 1.0 } else { 0.0 });
+        v = 0.9 * v + 0.1 * a;
+        x += 0.1 * v;
+    }
+    Dataset::new(2, obs, 1, act, rew, vec![false; n], timeouts).unwrap()
+}
+
+fn tiny_config() -> TrainConfig {
+    let mut c = TrainConfig::cpu();
+    c.name = "tiny".into();
+    c.data.horizon = 8;
+    let m = &mut c.models;
+    m.skill.hidden = 32;
+    m.skill.gru_hidden = 16;
+    m.prior.d_model = 16;
+    m.prior.heads = 2;
+    m.prior.layers = 1;
+    m.prior.ffn = 32;
+    m.prior_steps = 20;
+    m.denoiser.widths = vec![32, 16];
+    m.denoiser.time_embed = 32;
+    m.denoiser.state_embed = 32;
+    m.q.state_embed = 32;
+    m.q.latent_embed = 16;
+    m.q.hidden = vec![32];
+    m.value.state_embed = 32;
+    m.value.hidden = vec![32];
+    m.schedule.steps = 50;
+    c.vae.batch = 32;
+    c.vae.max_steps = 60;
+    c.vae.eval_every = 30;
+    c.vae.checkpoint_every = 30;
+    c.diffusion.batch = 64;
+    c.diffusion.max_steps = 80;
+    c.diffusion.encode_stride = 2;
+    c.diffusion.eval_every = 40;
+    c.diffusion.checkpoint_every = 40;
+    c.qv.batch = 32;
+    c.qv.steps = 80;
+    c.qv.num_latents = 8;
+    c.qv.pool_states = 64;
+    c.qv.buffer_stride = 2;
+    c.qv.checkpoint_every = 40;
+    c.planner.num_samples = 16;
+    c
+}
+
+fn first_last(path: &Path, key: &str) -> (f64, f64) {
+    let rows = read_metrics(path).unwrap();
+    let vals: Vec<f64> = rows.iter().filter_map(|r| r.get(key).and_then(|v| v.as_f64())).collect();
+    assert!(vals.len() >= 4, "{key}: too few entries in {}", path.display());
+    let k = (vals.len() / 3).max(1);
+    let mean = |s: &[f64]| s.iter().sum::<f64>() / s.len() as f64;
+    (mean(&vals[..k]), mean(&vals[vals.len() - k..]))
+}
+
+#[test]
+fn every_stage_learns_on_tiny_data_and_the_bundle_serves() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tiny_dataset();
+    let m = diar::train::train(&tiny_config(), &data, "tiny", tmp.path(), Stages::All, false, &mut Silent).unwrap();
+    assert!(m.provenance.notes.starts_with("trained"), "{}", m.provenance.notes);
+    for (stage, key) in [("vae", "loss"), ("diffusion", "loss"), ("qv", "loss_q")] {
+        let (first, last) = first_last(&tmp.path().join(format!("metrics/{stage}.jsonl")), key);
+        assert!(last < first, "{stage}: {key} did not fall ({first} -> {last})");
+    }
+    let bundle = diar::Bundle::load(&tmp.path().join("bundle"), &Device::Cpu).unwrap();
+    let planner = std::sync::Arc::new(diar::planner::Planner::from_bundle(bundle).unwrap());
+    let mut ep = planner.start_episode(planner.defaults().clone(), 1).unwrap();
+    for t in 0..20 {
+        let d = ep.act(&[-0.5 + 0.01 * t as f32, 0.0]).unwrap();
+        assert!(d.action[0].is_finite());
+    }
+}
+
+#[test]
+fn resumed_training_is_identical_to_an_uninterrupted_run() {
+    let data = tiny_dataset();
+    let mut cfg = tiny_config();
+    cfg.vae.max_steps = 20;
+    cfg.vae.eval_every = 10;
+    cfg.vae.checkpoint_every = 10;
+    let straight = tempfile::tempdir().unwrap();
+    diar::train::train(&cfg, &data, "tiny", straight.path(), Stages::Vae, false, &mut Silent).unwrap();
+    let split = tempfile::tempdir().unwrap();
+    let mut half = cfg.clone();
+    half.vae.max_steps = 10;
+    diar::train::train(&half, &data, "tiny", split.path(), Stages::Vae, false, &mut Silent).unwrap();
+    diar::train::train(&cfg, &data, "tiny", split.path(), Stages::Vae, true, &mut Silent).unwrap();
+    let a = load_tensors(&straight.path().join("checkpoints/vae/skill.safetensors")).unwrap();
+    let b = load_tensors(&split.path().join("checkpoints/vae/skill.safetensors")).unwrap();
+    assert_eq!(a.len(), b.len());
+    for (k, t) in &a {
+        assert_eq!(values(t), values(&b[k]), "{k}");
+    }
+}
+
+#[test]
+fn overrides_and_presets_resolve() {
+    let mut c = TrainConfig::paper();
+    assert_eq!((c.vae.adam.lr, c.diffusion.epochs, c.qv.num_latents, c.models.schedule.steps), (5e-5, 450.0, 500, 500));
+    c.apply_override("qv.steps=123").unwrap();
+    c.apply_override("data.split=cut_at_timeouts").unwrap();
+    assert_eq!(c.qv.steps, 123);
+    assert_eq!(c.data.split, diar::train::config::Split::CutAtTimeouts);
+    assert!(c.apply_override("qv.nope=1").is_err());
+    assert!(c.apply_override("qv.steps=\"many\"").is_err());
+    assert!(TrainConfig::preset("cpu").is_some() && TrainConfig::preset("gpu").is_none());
+}
