@@ -12,6 +12,7 @@ mod bundle;
 mod data;
 mod golden;
 mod models;
+mod np_parity;
 mod planner;
 mod sampler;
 mod train;

@@ -1,0 +1,181 @@
+"""Sanity checks that a trained bundle learned something, run in real MuJoCo.
+
+    python -m diar_sim.checks skill-replay --bundle DIR --dataset FILE.hdf5 [--segments 200]
+    python -m diar_sim.checks value-map --bundle DIR --maze umaze --out v.png
+
+* ``skill-replay``: encodes held-out dataset segments with the bundle's encoder (numpy
+  re-implementation, :mod:`diar_sim.model_np`), puts the ball at each segment's start state and
+  executes π(a | s, z) (mean) closed-loop for H steps in PointMaze; reports the mean final-position
+  error against the dataset's s_{t+H}, the state decoder's prediction error, and two baselines:
+  the dataset's own actions replayed open-loop (the simulator's reproducibility) and the policy
+  with a latent of another segment (how much the latent matters).
+* ``value-map``: V(x, y, vx = vy = 0) on a grid over the maze, drawn as a heat-map PNG with the
+  walls and the evaluation goal; reports whether V rises toward the goal.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+from .mazes import get_maze, make_pointmaze, set_ball_state
+from .model_np import Bundle
+
+
+def _maze_from_attrs(f) -> str:
+    env_id = f.attrs.get("env_id", "")
+    if isinstance(env_id, bytes):
+        env_id = env_id.decode()
+    for name in ("umaze", "medium", "large"):
+        if name in env_id:
+            return name
+    raise SystemExit(f"cannot tell the maze from the dataset attribute env_id={env_id!r}")
+
+
+def skill_replay(bundle_dir: str, dataset: str, segments: int = 200, seed: int = 0) -> dict:
+    import h5py
+
+    b = Bundle(bundle_dir)
+    h = b.horizon
+    with h5py.File(dataset, "r") as f:
+        maze = _maze_from_attrs(f)
+        obs = f["observations"][:]
+        act = f["actions"][:]
+    rng = np.random.default_rng(seed)
+    starts = rng.integers(0, len(obs) - h - 1, size=segments)
+    s_seq = np.stack([b.normalize(obs[t : t + h]) for t in starts])
+    a_seq = np.stack([act[t : t + h] for t in starts]).astype(np.float64)
+    z, _ = b.encode(s_seq, a_seq)
+    pred, _ = b.predict_future(s_seq[:, 0], z)
+    pred = b.denormalize(pred)
+    target = obs[starts + h, :2]
+    env = make_pointmaze(get_maze(maze), seed=seed)
+
+    def rollout(t, latent=None, actions=None):
+        set_ball_state(env, obs[t, :2], obs[t, 2:])
+        s = obs[t].astype(np.float64)
+        for k in range(h):
+            if actions is not None:
+                a = actions[k]
+            else:
+                a = b.env_action(b.policy(b.normalize(s), latent)[0])
+            s = env.point_env.step(np.asarray(a, dtype=np.float64))[0]
+        return s[:2]
+
+    policy_err, data_err, shuffled_err = [], [], []
+    for i, t in enumerate(starts):
+        policy_err.append(np.linalg.norm(rollout(t, latent=z[i]) - target[i]))
+        data_err.append(np.linalg.norm(rollout(t, actions=act[t : t + h]) - target[i]))
+        shuffled_err.append(np.linalg.norm(rollout(t, latent=z[(i + 1) % segments]) - target[i]))
+    moved = np.linalg.norm(target - obs[starts, :2], axis=1)
+    return {
+        "maze": maze,
+        "segments": int(segments),
+        "horizon": h,
+        "mean_displacement_in_data": float(moved.mean()),
+        "policy_final_position_error": float(np.mean(policy_err)),
+        "policy_final_position_error_median": float(np.median(policy_err)),
+        "dataset_actions_replayed_error": float(np.mean(data_err)),
+        "other_segment_latent_error": float(np.mean(shuffled_err)),
+        "state_decoder_position_error": float(np.linalg.norm(pred[:, :2] - target, axis=1).mean()),
+    }
+
+
+def _cell_distances(grid: np.ndarray, goal_cell: tuple[int, int]) -> np.ndarray:
+    """Shortest-path distance (4-neighbour moves) from every free cell to ``goal_cell``."""
+    from collections import deque
+
+    dist = np.full(grid.shape, np.inf)
+    dist[goal_cell] = 0
+    q = deque([goal_cell])
+    while q:
+        r, c = q.popleft()
+        for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            rr, cc = r + dr, c + dc
+            if 0 <= rr < grid.shape[0] and 0 <= cc < grid.shape[1] and grid[rr, cc] == 0 and dist[rr, cc] == np.inf:
+                dist[rr, cc] = dist[r, c] + 1
+                q.append((rr, cc))
+    return dist
+
+
+def _spearman(a: np.ndarray, b: np.ndarray) -> float:
+    ra = np.argsort(np.argsort(a)).astype(float)
+    rb = np.argsort(np.argsort(b + 1e-9 * np.arange(len(b)))).astype(float)
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def value_map(bundle_dir: str, maze: str, out: str, resolution: int = 24) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    b = Bundle(bundle_dir)
+    spec = get_maze(maze)
+    grid = spec.grid
+    hgt, wid = grid.shape
+    xs = np.linspace(-wid / 2, wid / 2, wid * resolution)
+    ys = np.linspace(-hgt / 2, hgt / 2, hgt * resolution)
+    xx, yy = np.meshgrid(xs, ys)
+    states = np.stack([xx, yy, np.zeros_like(xx), np.zeros_like(xx)], axis=-1).reshape(-1, 4)
+    v = b.value(b.normalize(states)).reshape(xx.shape)
+    col = np.clip(((xx + wid / 2)).astype(int), 0, wid - 1)
+    row = np.clip(((hgt / 2 - yy)).astype(int), 0, hgt - 1)
+    free = grid[row, col] == 0
+    goal = spec.eval_goal_xy()
+    vm = np.where(free, v, np.nan)
+    # Does V rise toward the goal? Rank correlation, over free cells, of the cell's mean V with
+    # minus its shortest-path distance (in cells) to the goal cell.
+    geo = _cell_distances(grid, (int(hgt / 2 - goal[1]), int(goal[0] + wid / 2)))
+    cells = [(r, c) for r in range(hgt) for c in range(wid) if grid[r, c] == 0 and np.isfinite(geo[r, c])]
+    cell_v = [np.nanmean(np.where((row == r) & (col == c), vm, np.nan)) for r, c in cells]
+    corr = _spearman(np.array(cell_v), -np.array([geo[r, c] for r, c in cells]))
+    fig, ax = plt.subplots(figsize=(wid * 0.9, hgt * 0.9))
+    im = ax.imshow(vm, origin="lower", extent=(xs[0], xs[-1], ys[0], ys[-1]), cmap="viridis")
+    for r in range(hgt):
+        for c in range(wid):
+            if grid[r, c]:
+                ax.add_patch(plt.Rectangle((c - wid / 2, hgt / 2 - r - 1), 1, 1, color="0.25"))
+    ax.plot(goal[0], goal[1], "r*", markersize=16, label="goal")
+    ax.set_title(f"V(x, y, v=0) — {b.manifest['name']} ({maze})")
+    fig.colorbar(im, ax=ax, shrink=0.8)
+    ax.legend(loc="upper right")
+    fig.savefig(out, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return {
+        "maze": maze,
+        "out": out,
+        "v_min": float(np.nanmin(vm)),
+        "v_max": float(np.nanmax(vm)),
+        "v_at_goal": float(b.value(b.normalize(np.array([goal[0], goal[1], 0.0, 0.0])))),
+        "spearman_v_vs_negative_path_distance": corr,
+        "cells": len(cells),
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m diar_sim.checks", description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("skill-replay")
+    r.add_argument("--bundle", required=True)
+    r.add_argument("--dataset", required=True)
+    r.add_argument("--segments", type=int, default=200)
+    r.add_argument("--seed", type=int, default=0)
+    v = sub.add_parser("value-map")
+    v.add_argument("--bundle", required=True)
+    v.add_argument("--maze", default="umaze", choices=["umaze", "medium", "large"])
+    v.add_argument("--out", required=True)
+    a = ap.parse_args(argv)
+    if a.cmd == "skill-replay":
+        res = skill_replay(a.bundle, a.dataset, a.segments, a.seed)
+    else:
+        res = value_map(a.bundle, a.maze, a.out)
+    json.dump(res, sys.stdout, indent=2)
+    print()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,45 @@
+"""The sanity-check tools run end to end on the tiny parity bundle and a small generated file."""
+import io
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from diar_sim.checks import _cell_distances, _spearman, skill_replay, value_map
+from diar_sim.generate import generate
+from diar_sim.mazes import get_maze
+
+FIXTURE = Path(__file__).resolve().parents[3] / "tests" / "fixtures" / "bundles" / "tiny-parity"
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("checks") / "maze2d-umaze-v1.hdf5"
+    generate(out, maze="umaze", steps=2000, seed=0, chunk_size=1000, progress=False, log=io.StringIO())
+    return out
+
+
+def test_skill_replay_reports_errors_and_reproduces_the_data(dataset):
+    r = skill_replay(str(FIXTURE), str(dataset), segments=5, seed=0)
+    assert r["maze"] == "umaze" and r["segments"] == 5 and r["horizon"] == 30
+    # Replaying the dataset's own actions from its states lands exactly on its s_{t+H}.
+    assert r["dataset_actions_replayed_error"] < 1e-4
+    for k in ("policy_final_position_error", "other_segment_latent_error", "state_decoder_position_error"):
+        assert np.isfinite(r[k]) and r[k] >= 0
+
+
+def test_value_map_draws_a_png(tmp_path):
+    pytest.importorskip("matplotlib")
+    out = tmp_path / "v.png"
+    r = value_map(str(FIXTURE), "umaze", str(out), resolution=6)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert r["v_min"] <= r["v_at_goal"] <= r["v_max"] or np.isfinite(r["v_at_goal"])
+    assert -1.0 <= r["spearman_v_vs_negative_path_distance"] <= 1.0
+
+
+def test_path_distances_and_rank_correlation():
+    grid = get_maze("umaze").grid
+    d = _cell_distances(grid, (1, 1))
+    assert d[1, 1] == 0 and d[1, 2] == 1 and np.isinf(d[0, 0])
+    assert d[3, 1] == 6  # around the U: (1,1)→(1,3)→(3,3)→(3,1)
+    assert _spearman(np.array([1.0, 2.0, 3.0]), np.array([10.0, 20.0, 30.0])) == pytest.approx(1.0)
