@@ -21,6 +21,11 @@ fi
 echo "== cargo test --release --workspace"
 cargo test --release --workspace
 
+# The Python client tests start the real server binary.
+echo "== cargo build --release -p diar-server"
+cargo build --release -p diar-server
+export DIAR_SERVER_BIN="$PWD/target/release/diar-server"
+
 if [[ -f client/python/pyproject.toml ]]; then
   echo "== python: client/python"
   venv=.venv

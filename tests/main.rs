@@ -11,6 +11,7 @@ mod common;
 mod bundle;
 mod data;
 mod golden;
+mod grpc;
 mod models;
 mod np_parity;
 mod planner;

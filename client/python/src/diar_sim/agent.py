@@ -1,0 +1,212 @@
+"""Gymnasium-facing agents over the DIAR policy server.
+
+``DiarAgent`` drives one env (``action = agent.act(obs)``; ``agent.reset()`` starts a new server
+episode); ``VectorDiarAgent`` drives ``n`` envs with one ActBatch call per step::
+
+    from diar_sim.client import DiarClient
+    from diar_sim.agent import DiarAgent
+    from diar_sim.envs import make_eval_env
+
+    env = make_eval_env("umaze", seed=0)
+    with DiarAgent(DiarClient("127.0.0.1:50051"), options={"mode": "diar"}) as agent:
+        obs, _ = env.reset(seed=1)
+        agent.reset(seed=1)
+        done = False
+        while not done:
+            obs, r, term, trunc, info = env.step(agent.act(obs))
+            done = term or trunc
+        summary = agent.end()           # the server's EpisodeSummary
+
+Each agent records, per step, the client-observed latency (seconds), the replan reason and the
+server time, in ``agent.latencies`` / ``agent.reasons`` / ``agent.server_us`` (reset with the
+episode; the vector agent records one latency per ActBatch call and a (n,) reasons row per step).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from .client import DiarClient, PolicySession, make_options
+
+__all__ = ["DiarAgent", "VectorDiarAgent"]
+
+
+def _flat_obs(obs):
+    if isinstance(obs, dict):  # gymnasium-robotics' goal-dict observations
+        obs = obs["observation"]
+    return obs
+
+
+class DiarAgent:
+    """One episode at a time over ``Act`` (``mode="unary"``) or one stream per episode
+    (``mode="stream"``).
+
+    Args:
+        client: a :class:`DiarClient` (or a target string).
+        model: model name (``""``: the server's default).
+        options: episode options (dict or ``EpisodeOptions``; unset fields take the model's
+            defaults).
+        mode: ``"unary"`` or ``"stream"``.
+        timeout: per-step deadline in seconds (default: the client's).
+    """
+
+    def __init__(self, client: DiarClient | str, model: str = "", options=None, mode: str = "unary",
+                 timeout: float | None = None):
+        if mode not in ("unary", "stream"):
+            raise ValueError("DiarAgent mode must be 'unary' or 'stream' (VectorDiarAgent uses ActBatch)")
+        self._owns_client = isinstance(client, str)
+        self.client = DiarClient(client) if isinstance(client, str) else client
+        self.model = model
+        self.options = make_options(options)
+        self.mode = mode
+        self.timeout = timeout
+        self.session: PolicySession | None = None
+        self.summary = None
+        self._clear()
+
+    def _clear(self):
+        self.latencies: list[float] = []
+        self.reasons: list[int] = []
+        self.server_us: list[int] = []
+        self.last = None
+
+    def reset(self, seed: int | None = None) -> None:
+        """Ends the current episode (if any) and starts a new one with ``seed``."""
+        self.end()
+        self._clear()
+        self.session = PolicySession(self.client, model=self.model, seed=seed, options=self.options,
+                                     mode=self.mode, timeout=self.timeout).start()
+
+    def act(self, obs) -> np.ndarray:
+        """The action for ``obs`` (starts an episode first if none is running)."""
+        if self.session is None or not self.session.active:
+            self.reset()
+        t0 = time.perf_counter()
+        try:
+            r = self.session.act(_flat_obs(obs))
+        except BaseException:
+            self.session._abandon()
+            raise
+        self.latencies.append(time.perf_counter() - t0)
+        self.reasons.append(r.replan_reason)
+        self.server_us.append(r.server_time_us)
+        self.last = r
+        return np.asarray(r.action, dtype=np.float32)
+
+    __call__ = act
+
+    @property
+    def episode_id(self) -> str | None:
+        return self.session.episode_id if self.session is not None else None
+
+    def end(self):
+        """Ends the running episode; returns its EpisodeSummary (``None`` if none ran)."""
+        if self.session is not None and self.session.active:
+            self.summary = self.session.end()
+            return self.summary
+        return None
+
+    def close(self) -> None:
+        try:
+            self.end()
+        finally:
+            if self._owns_client:
+                self.client.close()
+
+    def __enter__(self) -> DiarAgent:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None and self.session is not None and self.session.active:
+            self.session._abandon()
+        self.close()
+
+
+class VectorDiarAgent:
+    """``n`` episodes stepped together: ``actions = agent.act(obs)`` with ``obs`` of shape
+    (n, obs_dim) (a list of per-env observations or a vector env's batch) and one ActBatch call.
+
+    ``reset(seeds)`` starts ``len(seeds)`` fresh episodes (this can change ``n``);
+    ``reset(seeds, indices=[...])`` restarts only those slots (for auto-resetting vector envs).
+    """
+
+    def __init__(self, client: DiarClient | str, n: int, model: str = "", options=None,
+                 timeout: float | None = None):
+        self._owns_client = isinstance(client, str)
+        self.client = DiarClient(client) if isinstance(client, str) else client
+        self.n = n
+        self.model = model
+        self.options = make_options(options)
+        self.timeout = timeout
+        self.session: PolicySession | None = None
+        self.summaries = None
+        self._clear()
+
+    def _clear(self):
+        self.latencies: list[float] = []
+        self.reasons: list[np.ndarray] = []
+        self.server_us: list[np.ndarray] = []
+        self.last = None
+
+    def reset(self, seeds: Sequence[int] | int | None = None, indices: Sequence[int] | None = None) -> None:
+        if indices is not None:
+            if self.session is None or not self.session.active:
+                raise RuntimeError("reset(indices=...) needs running episodes; call reset() first")
+            for k, i in enumerate(indices):
+                s = None if seeds is None else (int(seeds) + k if np.isscalar(seeds) else int(seeds[k]))
+                self.session.restart(int(i), seed=s)
+            return
+        self.end()
+        self._clear()
+        if seeds is not None and not np.isscalar(seeds):
+            self.n = len(seeds)
+        self.session = PolicySession(self.client, model=self.model, seed=seeds, options=self.options,
+                                     mode="batch", n=self.n, timeout=self.timeout).start()
+
+    def act(self, obs) -> np.ndarray:
+        if self.session is None or not self.session.active:
+            self.reset()
+        if isinstance(obs, dict):
+            obs = obs["observation"]
+        obs = np.asarray(obs, dtype=np.float32)
+        t0 = time.perf_counter()
+        try:
+            rs = self.session.act(obs)
+        except BaseException:
+            self.session._abandon()
+            raise
+        self.latencies.append(time.perf_counter() - t0)
+        self.reasons.append(np.fromiter((r.replan_reason for r in rs), dtype=np.int8, count=len(rs)))
+        self.server_us.append(np.fromiter((r.server_time_us for r in rs), dtype=np.int64, count=len(rs)))
+        self.last = rs
+        return np.array([r.action for r in rs], dtype=np.float32)
+
+    __call__ = act
+
+    @property
+    def episode_ids(self) -> list[str]:
+        return list(self.session.episode_ids) if self.session is not None else []
+
+    def end(self):
+        if self.session is not None and self.session.active:
+            self.summaries = self.session.end()
+            return self.summaries
+        return None
+
+    def close(self) -> None:
+        try:
+            self.end()
+        finally:
+            if self._owns_client:
+                self.client.close()
+
+    def __enter__(self) -> VectorDiarAgent:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None and self.session is not None and self.session.active:
+            self.session._abandon()
+        self.close()

@@ -1,0 +1,118 @@
+"""Starts a real ``diar-server`` binary for the client tests (not a test module itself).
+
+The binary is ``$DIAR_SERVER_BIN``, else ``target/release/diar-server`` under the repository
+root. Its model directory is a temporary copy of ``tests/fixtures/bundles/tiny`` (or, if the
+fixture is missing, a tiny bundle written by the ``write_random_bundle`` example when that is
+built). Tests skip with a message when the binary or a bundle is missing.
+
+One server is shared by every test module of the process (:func:`shared_server`), so no
+conftest.py is needed; :func:`start_server` starts extra ones (e.g. with ``--auth-token``).
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import shutil
+import socket
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[3]
+FIXTURE = REPO / "tests" / "fixtures" / "bundles" / "tiny"
+WRITER = REPO / "target" / "release" / "examples" / "write_random_bundle"
+
+
+def server_bin() -> Path:
+    return Path(os.environ.get("DIAR_SERVER_BIN") or REPO / "target" / "release" / "diar-server")
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _models_dir() -> Path:
+    d = Path(tempfile.mkdtemp(prefix="diar-client-test-models-"))
+    if (FIXTURE / "manifest.json").is_file():
+        shutil.copytree(FIXTURE, d / "tiny")
+    elif WRITER.is_file():
+        subprocess.run([str(WRITER), str(d / "tiny"), "--tiny", "--name", "tiny", "--seed", "7"],
+                       check=True, capture_output=True, timeout=60)
+    else:
+        shutil.rmtree(d, ignore_errors=True)
+        pytest.skip(f"no test bundle: neither {FIXTURE} nor {WRITER} exists "
+                    "(cargo build --release -p diar-server --example write_random_bundle)")
+    return d
+
+
+class Server:
+    def __init__(self, proc: subprocess.Popen, addr: str, models: Path, log: Path):
+        self.proc, self.addr, self.models, self.log = proc, addr, models, log
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=5)
+        shutil.rmtree(self.models, ignore_errors=True)
+
+
+def start_server(*extra_args: str) -> Server:
+    """Starts ``diar-server`` on a free loopback port and waits until it is SERVING."""
+    binary = server_bin()
+    if not binary.is_file():
+        pytest.skip(f"diar-server binary not found at {binary} "
+                    "(cargo build --release -p diar-server, or set DIAR_SERVER_BIN)")
+    from diar_sim.client import DiarClient
+
+    models = _models_dir()
+    last_err = None
+    for _ in range(3):  # a port taken between _free_port and bind: try another
+        addr = f"127.0.0.1:{_free_port()}"
+        log = models / "server.log"
+        with open(log, "wb") as out:
+            proc = subprocess.Popen(
+                [str(binary), "--addr", addr, "--models", str(models), "--no-metrics", "--log", "warn", *extra_args],
+                stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "RUST_BACKTRACE": "1"},
+            )
+        client = DiarClient(addr, deadline=2.0, retries=0)
+        try:
+            end = time.monotonic() + 30
+            while time.monotonic() < end:
+                if proc.poll() is not None:
+                    break
+                try:
+                    if client.health() == "SERVING":
+                        return Server(proc, addr, models, log)
+                except Exception as e:  # noqa: BLE001 - still starting
+                    last_err = e
+                time.sleep(0.05)
+        finally:
+            client.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=5)
+        last_err = f"{last_err}; server log:\n{log.read_text(errors='replace')[-3000:]}"
+    shutil.rmtree(models, ignore_errors=True)
+    raise RuntimeError(f"diar-server did not become SERVING: {last_err}")
+
+
+_SHARED: Server | None = None
+
+
+def shared_server() -> Server:
+    """The process-wide test server (started on first use, stopped at exit)."""
+    global _SHARED
+    if _SHARED is None or _SHARED.proc.poll() is not None:
+        _SHARED = start_server()
+        atexit.register(_SHARED.stop)
+    return _SHARED

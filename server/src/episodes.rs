@@ -1,0 +1,352 @@
+//! The episode table: live episodes by id, idle-TTL reaping, and per-episode statistics.
+
+use std::collections::{HashMap, VecDeque};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use diar::planner::{Decision, Episode, EpisodeCounters, EpisodeOptions, ReplanReason};
+
+use crate::metrics::Metrics;
+use crate::models::LoadedModel;
+use crate::status::ServeError;
+
+/// Locks a mutex, recovering the data of a poisoned one (episode state is only committed after
+/// every network call succeeded, so a panic mid-step leaves it consistent).
+pub fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// One decided step, as the worker reports it and the episode caches it for replays.
+#[derive(Debug, Clone)]
+pub struct StepOutcome {
+    /// 0-based step index.
+    pub step: u64,
+    /// The planner's decision.
+    pub decision: Decision,
+    /// Time from arrival to answer.
+    pub server_time: Duration,
+    /// Part of it spent queued.
+    pub queue_time: Duration,
+    /// Steps in the same forward pass.
+    pub batch_size: usize,
+    /// A repeat of an already-decided step.
+    pub replayed: bool,
+}
+
+/// Latency samples: exact count/mean/min/max, percentiles over the most recent samples.
+#[derive(Debug, Clone, Default)]
+pub struct LatencyTracker {
+    count: u64,
+    sum_us: u128,
+    min_us: u64,
+    max_us: u64,
+    recent: VecDeque<u64>,
+}
+
+/// How many recent samples the percentiles cover.
+const RECENT: usize = 1024;
+
+/// A summary of a [`LatencyTracker`].
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LatencySummary {
+    /// Samples.
+    pub count: u64,
+    /// Mean, µs.
+    pub mean_us: f64,
+    /// Minimum, µs.
+    pub min_us: u64,
+    /// Median of the recent samples, µs.
+    pub p50_us: u64,
+    /// 90th percentile of the recent samples, µs.
+    pub p90_us: u64,
+    /// 99th percentile of the recent samples, µs.
+    pub p99_us: u64,
+    /// Maximum, µs.
+    pub max_us: u64,
+}
+
+impl LatencyTracker {
+    /// Adds one sample.
+    pub fn record(&mut self, d: Duration) {
+        let us = u64::try_from(d.as_micros()).unwrap_or(u64::MAX);
+        self.min_us = if self.count == 0 { us } else { self.min_us.min(us) };
+        self.max_us = self.max_us.max(us);
+        self.count += 1;
+        self.sum_us += u128::from(us);
+        if self.recent.len() == RECENT {
+            self.recent.pop_front();
+        }
+        self.recent.push_back(us);
+    }
+
+    /// The summary.
+    pub fn summary(&self) -> LatencySummary {
+        if self.count == 0 {
+            return LatencySummary::default();
+        }
+        let mut v: Vec<u64> = self.recent.iter().copied().collect();
+        v.sort_unstable();
+        let pct = |p: f64| v[((p * (v.len() - 1) as f64).round() as usize).min(v.len() - 1)];
+        LatencySummary {
+            count: self.count,
+            mean_us: self.sum_us as f64 / self.count as f64,
+            min_us: self.min_us,
+            p50_us: pct(0.50),
+            p90_us: pct(0.90),
+            p99_us: pct(0.99),
+            max_us: self.max_us,
+        }
+    }
+}
+
+/// Statistics the worker updates after each step; readers never wait on a running step.
+#[derive(Debug, Clone, Default)]
+pub struct EpisodeStats {
+    /// The planner's counters after the last step.
+    pub counters: EpisodeCounters,
+    /// Every step.
+    pub all: LatencyTracker,
+    /// Steps that re-planned.
+    pub replan: LatencyTracker,
+    /// Steps that did not.
+    pub plain: LatencyTracker,
+}
+
+/// What the worker needs under the episode's lock.
+#[derive(Debug)]
+pub struct EpisodeCore {
+    /// The planner's episode state.
+    pub episode: Episode,
+    /// The last step and the observation it was decided for (for replays).
+    pub last: Option<(Vec<f32>, StepOutcome)>,
+}
+
+/// One live episode.
+#[derive(Debug)]
+pub struct EpisodeEntry {
+    /// Server-issued id.
+    pub id: String,
+    /// The model version it is pinned to.
+    pub model: Arc<LoadedModel>,
+    /// Its sampling seed.
+    pub seed: u64,
+    /// The resolved options.
+    pub options: EpisodeOptions,
+    /// Start time.
+    pub started: Instant,
+    /// Held by the worker while it decides a step.
+    pub core: Mutex<EpisodeCore>,
+    /// Updated after each step.
+    pub stats: Mutex<EpisodeStats>,
+    last_used: AtomicU64,
+    in_flight: AtomicUsize,
+    closed: AtomicBool,
+}
+
+impl EpisodeEntry {
+    /// Whether the episode was ended or reaped.
+    pub fn is_closed(&self) -> bool {
+        self.closed.load(Ordering::Acquire)
+    }
+
+    /// Marks a step as queued (the reaper leaves the episode alone until it is done).
+    pub fn begin_step(self: &Arc<Self>, store: &EpisodeStore) -> InFlight {
+        self.in_flight.fetch_add(1, Ordering::AcqRel);
+        store.touch(self);
+        InFlight { entry: Arc::clone(self), epoch: store.epoch }
+    }
+}
+
+/// Guard for a queued step; dropping it marks the step done and refreshes the idle timer.
+#[derive(Debug)]
+pub struct InFlight {
+    entry: Arc<EpisodeEntry>,
+    epoch: Instant,
+}
+
+impl Drop for InFlight {
+    fn drop(&mut self) {
+        self.entry.last_used.store(self.epoch.elapsed().as_millis() as u64, Ordering::Release);
+        self.entry.in_flight.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
+/// The table.
+#[derive(Debug)]
+pub struct EpisodeStore {
+    map: Mutex<HashMap<String, Arc<EpisodeEntry>>>,
+    tombstones: Mutex<(VecDeque<String>, HashMap<String, &'static str>)>,
+    max: usize,
+    ttl: Duration,
+    epoch: Instant,
+    metrics: Metrics,
+}
+
+const TOMBSTONES: usize = 4096;
+
+impl EpisodeStore {
+    /// An empty table.
+    pub fn new(max: usize, ttl: Duration, metrics: Metrics) -> Self {
+        Self {
+            map: Mutex::new(HashMap::new()),
+            tombstones: Mutex::new((VecDeque::new(), HashMap::new())),
+            max,
+            ttl,
+            epoch: Instant::now(),
+            metrics,
+        }
+    }
+
+    /// The idle TTL.
+    pub fn ttl(&self) -> Duration {
+        self.ttl
+    }
+
+    /// Live episodes.
+    pub fn len(&self) -> usize {
+        lock(&self.map).len()
+    }
+
+    /// Whether there is none.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    fn touch(&self, e: &EpisodeEntry) {
+        e.last_used.store(self.epoch.elapsed().as_millis() as u64, Ordering::Release);
+    }
+
+    /// Starts an episode on `model`.
+    pub fn start(
+        &self,
+        model: Arc<LoadedModel>,
+        options: EpisodeOptions,
+        seed: u64,
+    ) -> Result<Arc<EpisodeEntry>, ServeError> {
+        let episode = model.planner.start_episode(options.clone(), seed)?;
+        let mut map = lock(&self.map);
+        if map.len() >= self.max {
+            return Err(ServeError::TooManyEpisodes(self.max));
+        }
+        let id = loop {
+            let id = format!("{:032x}", rand::random::<u128>());
+            if !map.contains_key(&id) {
+                break id;
+            }
+        };
+        let entry = Arc::new(EpisodeEntry {
+            id: id.clone(),
+            model,
+            seed,
+            options,
+            started: Instant::now(),
+            core: Mutex::new(EpisodeCore { episode, last: None }),
+            stats: Mutex::new(EpisodeStats::default()),
+            last_used: AtomicU64::new(self.epoch.elapsed().as_millis() as u64),
+            in_flight: AtomicUsize::new(0),
+            closed: AtomicBool::new(false),
+        });
+        map.insert(id, Arc::clone(&entry));
+        let active = map.len();
+        drop(map);
+        self.metrics.episode_started(active);
+        Ok(entry)
+    }
+
+    /// The live episode `id`.
+    pub fn get(&self, id: &str) -> Result<Arc<EpisodeEntry>, ServeError> {
+        if id.is_empty() {
+            return Err(ServeError::invalid("episode_id", "must not be empty"));
+        }
+        if let Some(e) = lock(&self.map).get(id) {
+            self.touch(e);
+            return Ok(Arc::clone(e));
+        }
+        let why = lock(&self.tombstones).1.get(id).copied().unwrap_or("unknown");
+        Err(ServeError::EpisodeNotFound { id: truncate(id), why })
+    }
+
+    /// Ends episode `id` for `reason`; returns it when it was live.
+    pub fn remove(&self, id: &str, reason: &'static str) -> Option<Arc<EpisodeEntry>> {
+        let mut map = lock(&self.map);
+        let entry = map.remove(id)?;
+        let active = map.len();
+        drop(map);
+        self.close(&entry, reason, active);
+        Some(entry)
+    }
+
+    fn close(&self, entry: &EpisodeEntry, reason: &'static str, active: usize) {
+        entry.closed.store(true, Ordering::Release);
+        let mut t = lock(&self.tombstones);
+        if t.0.len() == TOMBSTONES
+            && let Some(old) = t.0.pop_front()
+        {
+            t.1.remove(&old);
+        }
+        t.0.push_back(entry.id.clone());
+        t.1.insert(entry.id.clone(), tombstone_word(reason));
+        drop(t);
+        self.metrics.episode_ended(reason, active);
+        tracing::debug!(episode = %entry.id, reason, "episode ended");
+    }
+
+    /// Frees every episode idle longer than the TTL with no step in flight; returns how many.
+    pub fn reap(&self) -> usize {
+        let now = self.epoch.elapsed().as_millis() as u64;
+        let ttl = self.ttl.as_millis() as u64;
+        let mut map = lock(&self.map);
+        let expired: Vec<String> = map
+            .values()
+            .filter(|e| {
+                e.in_flight.load(Ordering::Acquire) == 0
+                    && now.saturating_sub(e.last_used.load(Ordering::Acquire)) > ttl
+            })
+            .map(|e| e.id.clone())
+            .collect();
+        let mut removed = Vec::with_capacity(expired.len());
+        for id in &expired {
+            if let Some(e) = map.remove(id) {
+                removed.push(e);
+            }
+        }
+        let active = map.len();
+        drop(map);
+        for e in &removed {
+            self.close(e, "expired", active);
+        }
+        removed.len()
+    }
+
+    /// Ends every episode (at shutdown).
+    pub fn clear(&self, reason: &'static str) {
+        let drained: Vec<Arc<EpisodeEntry>> = lock(&self.map).drain().map(|(_, e)| e).collect();
+        for e in drained {
+            self.close(&e, reason, 0);
+        }
+    }
+}
+
+fn tombstone_word(reason: &'static str) -> &'static str {
+    match reason {
+        "expired" => "expired after the idle TTL",
+        "shutdown" => "ended at shutdown",
+        "stream_closed" | "stream_dropped" => "ended with its stream",
+        _ => "ended",
+    }
+}
+
+/// Echoes at most 64 characters of a caller-supplied id.
+fn truncate(id: &str) -> String {
+    id.chars().take(64).collect()
+}
+
+/// Which counter a reason belongs to (for summaries).
+pub fn reason_index(r: ReplanReason) -> usize {
+    match r {
+        ReplanReason::Start => 0,
+        ReplanReason::Horizon => 1,
+        ReplanReason::Revaluation => 2,
+    }
+}

@@ -1,0 +1,38 @@
+//! `diar-server`: parses the configuration, sets up logging, binds and serves.
+
+use anyhow::Context;
+use diar_server::config::{Config, LogFormat};
+use tracing_subscriber::EnvFilter;
+
+fn main() -> anyhow::Result<()> {
+    let cfg = Config::load()?;
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // SAFETY: no other thread exists yet (the runtime starts below).
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", cfg.compute_threads.to_string()) };
+    }
+    init_tracing(&cfg)?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .thread_name("diar-rt")
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    runtime.block_on(async move {
+        let listener =
+            tokio::net::TcpListener::bind(cfg.addr).await.with_context(|| format!("binding {}", cfg.addr))?;
+        if !cfg.addr.ip().is_loopback() {
+            tracing::warn!(addr = %cfg.addr, "listening beyond loopback");
+        }
+        diar_server::serve(cfg, listener, diar_server::shutdown::signal()).await
+    })
+}
+
+fn init_tracing(cfg: &Config) -> anyhow::Result<()> {
+    let filter = EnvFilter::try_new(&cfg.log).with_context(|| format!("invalid log filter {:?}", cfg.log))?;
+    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    match cfg.log_format {
+        LogFormat::Text => builder.init(),
+        LogFormat::Json => builder.json().flatten_event(true).init(),
+    }
+    Ok(())
+}

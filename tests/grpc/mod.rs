@@ -1,0 +1,20 @@
+//! The gRPC policy server end to end: each test starts `diar_server` in-process on
+//! `127.0.0.1:0` over a tiny random bundle written to a temp dir, and talks to it with the
+//! generated tonic client. Loopback only; every wait is bounded.
+//!
+//! * `rpc`: every PolicyService RPC, reflection, coalescing, step replays.
+//! * `errors`: each error code (INVALID_ARGUMENT naming the field, NOT_FOUND,
+//!   RESOURCE_EXHAUSTED, DEADLINE_EXCEEDED, FAILED_PRECONDITION, UNAUTHENTICATED) and cancellation.
+//! * `stream`: StreamEpisode (start, attach, half-close, dropped stream, errors).
+//! * `lifecycle`: health transitions, idle TTL, graceful shutdown, startup failure.
+//! * `reload`: ReloadModels under traffic with a new and a corrupt bundle.
+//! * `metrics`: `/metrics` after traffic.
+
+mod harness;
+
+mod errors;
+mod lifecycle;
+mod metrics;
+mod reload;
+mod rpc;
+mod stream;
