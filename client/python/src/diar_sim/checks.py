@@ -2,6 +2,7 @@
 
     python -m diar_sim.checks skill-replay --bundle DIR --dataset FILE.hdf5 [--segments 200]
     python -m diar_sim.checks value-map --bundle DIR --maze umaze --out v.png
+    python -m diar_sim.checks loss-curves --run RUN_DIR --out DIR
 
 * ``skill-replay``: encodes held-out dataset segments with the bundle's encoder (numpy
   re-implementation, :mod:`diar_sim.model_np`), puts the ball at each segment's start state and
@@ -155,6 +156,39 @@ def value_map(bundle_dir: str, maze: str, out: str, resolution: int = 24) -> dic
     }
 
 
+def loss_curves(run_dir: str, out_dir: str) -> dict:
+    """One PNG per stage from ``RUN_DIR/metrics/<stage>.jsonl`` (training and validation losses)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from pathlib import Path
+
+    keys = {"vae": ["loss", "action_nll", "kl", "state_nll", "prior", "val_loss"],
+            "diffusion": ["loss", "val_loss"], "qv": ["loss_q", "loss_v", "td_abs"]}
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = {}
+    for stage, ks in keys.items():
+        path = Path(run_dir) / "metrics" / f"{stage}.jsonl"
+        if not path.exists():
+            continue
+        rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for k in ks:
+            pts = [(r["step"], r[k]) for r in rows if k in r]
+            if pts:
+                ax.plot(*zip(*pts), label=k, marker="o" if k.startswith("val") else None, markersize=3)
+        ax.set_xlabel("step")
+        ax.set_yscale("symlog", linthresh=1.0)
+        ax.set_title(f"{stage} losses")
+        ax.legend()
+        fig.savefig(out / f"loss_{stage}.png", dpi=110, bbox_inches="tight")
+        plt.close(fig)
+        written[stage] = str(out / f"loss_{stage}.png")
+    return written
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m diar_sim.checks", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -167,9 +201,14 @@ def main(argv=None) -> int:
     v.add_argument("--bundle", required=True)
     v.add_argument("--maze", default="umaze", choices=["umaze", "medium", "large"])
     v.add_argument("--out", required=True)
+    lc = sub.add_parser("loss-curves")
+    lc.add_argument("--run", required=True)
+    lc.add_argument("--out", required=True)
     a = ap.parse_args(argv)
     if a.cmd == "skill-replay":
         res = skill_replay(a.bundle, a.dataset, a.segments, a.seed)
+    elif a.cmd == "loss-curves":
+        res = loss_curves(a.run, a.out)
     else:
         res = value_map(a.bundle, a.maze, a.out)
     json.dump(res, sys.stdout, indent=2)
