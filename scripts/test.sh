@@ -24,7 +24,8 @@ cargo test --release --workspace
 # The Python client tests start the real server binary.
 echo "== cargo build --release -p diar-server"
 cargo build --release -p diar-server
-export DIAR_SERVER_BIN="$PWD/target/release/diar-server"
+target_dir=$(cargo metadata --format-version 1 --no-deps | python3 -c 'import json, sys; print(json.load(sys.stdin)["target_directory"])')
+export DIAR_SERVER_BIN="$target_dir/release/diar-server"
 
 if [[ -f client/python/pyproject.toml ]]; then
   echo "== python: client/python"
