@@ -55,3 +55,12 @@ pub fn randn(shape: &[usize], rng: &mut ChaCha8Rng, device: &Device) -> Result<T
 pub fn sample_steps(n: usize, t: usize, rng: &mut ChaCha8Rng) -> Vec<usize> {
     (0..n).map(|_| rng.random_range(1..=t)).collect()
 }
+
+/// Rows `ids` of a row-major (N, width) buffer as a (len(ids), width) tensor.
+pub fn take_rows(data: &[f32], width: usize, ids: &[usize], device: &Device) -> Result<Tensor> {
+    let mut v = Vec::with_capacity(ids.len() * width);
+    for &i in ids {
+        v.extend_from_slice(&data[i * width..(i + 1) * width]);
+    }
+    Ok(Tensor::from_vec(v, (ids.len(), width), device)?)
+}

@@ -13,7 +13,7 @@ use candle_nn::{VarBuilder, VarMap};
 use rand::Rng;
 
 use super::adam::Adam;
-use super::batch::{DataSplit, gather, randn, sample_ids, sample_steps};
+use super::batch::{DataSplit, gather, randn, sample_ids, sample_steps, take_rows as rows};
 use super::losses::weighted_x0_loss;
 use super::run::{CheckpointState, MetricsLog, Progress, RunDir, load_checkpoint, load_tensors, save_checkpoint, save_tensors, stage_rng};
 use super::{StageOutcome, TrainConfig};
@@ -48,14 +48,6 @@ pub fn encode(skill: &SkillModel, seg: &SegmentIndex<'_>, stats: &Statistics, id
         latents.extend(post.mean.flatten_all()?.to_vec1::<f32>()?);
     }
     Ok(Encoded { ids: ids.to_vec(), states, latents })
-}
-
-fn rows(data: &[f32], width: usize, ids: &[usize], dev: &Device) -> Result<Tensor> {
-    let mut v = Vec::with_capacity(ids.len() * width);
-    for &i in ids {
-        v.extend_from_slice(&data[i * width..(i + 1) * width]);
-    }
-    Ok(Tensor::from_vec(v, (ids.len(), width), dev)?)
 }
 
 /// Trains stage 2 from the stage-1 skill weights; returns the best denoiser weights.

@@ -21,6 +21,7 @@ use rand::Rng;
 use rand::seq::index::sample;
 
 use super::adam::Adam;
+use super::batch::take_rows as take;
 use super::config::{SegmentDiscount, ValueStates};
 use super::diffusion::encode;
 use super::losses::expectile;
@@ -43,14 +44,6 @@ struct Buffer {
     next: Vec<f32>,
     done: Vec<f32>,
     len: usize,
-}
-
-fn take(data: &[f32], width: usize, ids: &[usize], dev: &Device) -> Result<Tensor> {
-    let mut v = Vec::with_capacity(ids.len() * width);
-    for &i in ids {
-        v.extend_from_slice(&data[i * width..(i + 1) * width]);
-    }
-    Ok(Tensor::from_vec(v, (ids.len(), width), dev)?)
 }
 
 fn polyak(target: &HashMap<String, Tensor>, online: &VarMap, rho: f64) -> Result<HashMap<String, Tensor>> {
