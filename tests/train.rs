@@ -191,3 +191,19 @@ fn overrides_and_presets_resolve() {
     assert!(c.apply_override("qv.steps=\"many\"").is_err());
     assert!(TrainConfig::preset("cpu").is_some() && TrainConfig::preset("gpu").is_none());
 }
+
+#[test]
+fn every_leaf_key_is_an_override_that_round_trips() {
+    // `diar train --<key> VALUE` is generated from `leaf_keys`: each key must be accepted by
+    // `apply_override` and setting a preset's value onto the other preset must reproduce it.
+    let paper = TrainConfig::paper();
+    let keys = paper.leaf_keys();
+    assert!(keys.len() > 60, "only {} keys", keys.len());
+    assert!(keys.windows(2).all(|w| w[0].0 < w[1].0), "keys are sorted and unique");
+    assert!(keys.iter().any(|(k, v)| k == "qv.sampler" && v["kind"] == "ddpm"), "a sampler is one key");
+    let mut c = TrainConfig::cpu();
+    for (k, v) in &keys {
+        c.apply_override(&format!("{k}={v}")).unwrap_or_else(|e| panic!("{k}: {e}"));
+    }
+    assert_eq!(c.leaf_keys(), keys);
+}

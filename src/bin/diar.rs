@@ -2,7 +2,7 @@
 //!
 //! ```text
 //! diar train {vae|diffusion|qv|all} --dataset FILE.hdf5 --out RUN_DIR [--preset paper|cpu]
-//!            [--config train.toml] [--resume] [--seed S] [--set key.path=value]...
+//!            [--config train.toml] [--resume] [--seed S] [--KEY VALUE]... [--set KEY=VALUE]...
 //! diar config [--preset P] [--set ...]          print the resolved configuration as TOML
 //! diar inspect BUNDLE_DIR                        verify a bundle and print its manifest summary
 //! ```
@@ -11,7 +11,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Arg, ArgMatches, CommandFactory, FromArgMatches, Parser, Subcommand, ValueEnum};
 use diar::train::run::Progress;
 use diar::train::{Stages, TrainConfig};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -45,9 +45,42 @@ struct ConfigArgs {
     /// Bundle name (default: derived from the dataset file name).
     #[arg(long)]
     name: Option<String>,
-    /// Override any hyper-parameter: `--set qv.steps=5000 --set vae.adam.lr=1e-4`.
+    /// Override any hyper-parameter: `--set qv.steps=5000 --set vae.adam.lr=1e-4` (the same as
+    /// `--qv.steps 5000 --vae.adam.lr 1e-4`).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     overrides: Vec<String>,
+    /// The per-key flags given (`--vae.adam.lr 1e-4` → `vae.adam.lr=1e-4`), applied before `--set`.
+    #[arg(skip)]
+    key_flags: Vec<String>,
+}
+
+/// The hyper-parameter keys that get a flag of their own (`seed` and `name` have theirs above).
+fn flag_keys() -> impl Iterator<Item = (String, serde_json::Value)> {
+    TrainConfig::paper().leaf_keys().into_iter().filter(|(k, _)| k != "seed" && k != "name")
+}
+
+/// One flag per hyper-parameter, `--<dotted key> VALUE`, named like the TOML keys; the help
+/// shows both presets' values. Listed under `--help`, not `-h`.
+fn hyper_parameter_flags() -> Vec<Arg> {
+    let cpu: std::collections::HashMap<String, serde_json::Value> = TrainConfig::cpu().leaf_keys().into_iter().collect();
+    flag_keys()
+        .map(|(key, paper)| {
+            let cpu = cpu.get(&key).map(|v| v.to_string()).unwrap_or_default();
+            Arg::new(key.clone())
+                .long(key)
+                .value_name("VALUE")
+                .help(format!("paper: {paper}, cpu: {cpu}"))
+                .help_heading("Hyper-parameters (JSON values; TOML keys of the same name)")
+                .hide_short_help(true)
+        })
+        .collect()
+}
+
+/// The per-key flags present in `m`, as `key=value` overrides in the order of `leaf_keys`.
+fn given_key_flags(m: &ArgMatches) -> Vec<String> {
+    flag_keys()
+        .filter_map(|(key, _)| m.get_one::<String>(&key).map(|v| format!("{key}={v}")))
+        .collect()
 }
 
 #[derive(Subcommand)]
@@ -95,7 +128,7 @@ fn resolve(args: &ConfigArgs) -> Result<TrainConfig> {
     if let Some(name) = &args.name {
         cfg.name = name.clone();
     }
-    for o in &args.overrides {
+    for o in args.key_flags.iter().chain(&args.overrides) {
         cfg.apply_override(o)?;
     }
     Ok(cfg)
@@ -161,7 +194,16 @@ fn main() -> Result<()> {
         // SAFETY: no other thread exists yet.
         unsafe { std::env::set_var("RAYON_NUM_THREADS", "2") };
     }
-    let cli = Cli::parse();
+    let flags = hyper_parameter_flags();
+    let matches = Cli::command()
+        .mut_subcommand("train", |c| c.args(flags.clone()))
+        .mut_subcommand("config", |c| c.args(flags))
+        .get_matches();
+    let mut cli = Cli::from_arg_matches(&matches).map_err(|e| e.format(&mut Cli::command())).unwrap_or_else(|e| e.exit());
+    match (&mut cli.command, matches.subcommand()) {
+        (Command::Train { cfg, .. } | Command::Config { cfg }, Some((_, sub))) => cfg.key_flags = given_key_flags(sub),
+        _ => {}
+    }
     match cli.command {
         Command::Train { stage, dataset, out, resume, cfg } => {
             let mut config = resolve(&cfg)?;

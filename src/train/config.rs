@@ -352,6 +352,28 @@ impl TrainConfig {
         Ok(())
     }
 
+    /// Every hyper-parameter as (dotted key, value), sorted by key: the keys that
+    /// `apply_override`, the TOML file and the CLI's per-key flags accept. A sampler (an object
+    /// with a `kind`) is one key whose value is the whole JSON object.
+    pub fn leaf_keys(&self) -> Vec<(String, serde_json::Value)> {
+        fn walk(prefix: &str, v: &serde_json::Value, out: &mut Vec<(String, serde_json::Value)>) {
+            match v {
+                serde_json::Value::Object(m) if !m.contains_key("kind") => {
+                    for (k, child) in m {
+                        let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                        walk(&key, child, out);
+                    }
+                }
+                _ => out.push((prefix.to_string(), v.clone())),
+            }
+        }
+        let mut out = Vec::new();
+        if let Ok(v) = serde_json::to_value(self) {
+            walk("", &v, &mut out);
+        }
+        out
+    }
+
     /// Fills the dataset-dependent dims into every network config.
     pub fn set_dims(&mut self, obs_dim: usize, act_dim: usize) {
         let m = &mut self.models;
