@@ -35,3 +35,7 @@ if [[ -f client/python/pyproject.toml ]]; then
   "$venv/bin/python" -m pip install --quiet -e "client/python[test]"
   "$venv/bin/python" -m pytest -q client/python/tests
 fi
+
+# deploy/: static validation and a live server + Prometheus check of the dashboard's queries.
+echo "== scripts/check_deploy.sh"
+DIAR_SERVER_BIN="$DIAR_SERVER_BIN" ./scripts/check_deploy.sh

@@ -1,0 +1,12 @@
+# Grafana datasource for deploy/compose.yaml: the compose Prometheus, as the default.
+apiVersion: 1
+datasources:
+  - name: Prometheus
+    uid: prometheus
+    type: prometheus
+    access: proxy
+    url: http://prometheus:9090
+    isDefault: true
+    editable: false
+    jsonData:
+      timeInterval: 5s

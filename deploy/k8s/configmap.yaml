@@ -1,0 +1,27 @@
+# diar-server settings as DIAR_* variables (envFrom in deployment.yaml). Each is one flag of
+# `diar-server --help`; see docs/operations.md#configuration. They override the image's ENV.
+# Tokens (DIAR_AUTH_TOKEN, DIAR_ADMIN_TOKEN) belong in a Secret, not here.
+apiVersion: v1
+kind: ConfigMap
+metadata:
+  name: diar-server
+  labels:
+    app.kubernetes.io/name: diar-server
+data:
+  # Pods are reached through the Service: listen on every interface (the default is loopback).
+  DIAR_ADDR: "0.0.0.0:50051"
+  DIAR_METRICS_ADDR: "0.0.0.0:9464"
+  DIAR_MODELS: /models
+  DIAR_MAX_EPISODES: "1024"
+  DIAR_EPISODE_TTL: 10m
+  DIAR_MAX_QUEUE: "1024"
+  DIAR_MAX_BATCH: "64"
+  DIAR_WORKERS: "1"
+  # Threads per tensor operation: match the container's CPU request.
+  DIAR_COMPUTE_THREADS: "2"
+  # On SIGTERM: NOT_SERVING for DIAR_SHUTDOWN_GRACE while the endpoint removal propagates, then
+  # up to DIAR_DRAIN_TIMEOUT for in-flight calls. terminationGracePeriodSeconds must exceed both.
+  DIAR_SHUTDOWN_GRACE: 5s
+  DIAR_DRAIN_TIMEOUT: 20s
+  DIAR_LOG_FORMAT: json
+  DIAR_LOG: info
