@@ -162,6 +162,18 @@ pub enum SegmentDiscount {
     PerStep,
 }
 
+/// Which Q/V weights a finished stage keeps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum QvSelect {
+    /// The last step's weights. Held-out TD error does not rank policies (a Q that fits its
+    /// own bootstrap well can still rank latents badly), so this is the default.
+    #[default]
+    Final,
+    /// The weights of the evaluation step with the lowest held-out mean |TD error|.
+    BestValTd,
+}
+
 /// Which states the V update uses (the paper is ambiguous).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -211,8 +223,12 @@ pub struct QvStage {
     pub lr_step_every: u64,
     /// StepLR factor.
     pub lr_gamma: f64,
-    /// Validation/logging every this many steps.
+    /// Held-out TD error every this many steps.
     pub eval_every: u64,
+    /// Held-out segments for the TD error (every `buffer_stride`-th of the validation split).
+    pub val_segments: usize,
+    /// Which weights the stage keeps.
+    pub select: QvSelect,
     /// Checkpoint every this many steps.
     pub checkpoint_every: u64,
 }
@@ -238,9 +254,15 @@ impl Default for QvStage {
             lr_step_every: 50 * 7800,
             lr_gamma: 0.3,
             eval_every: 1000,
+            val_segments: default_val_segments(),
+            select: QvSelect::Final,
             checkpoint_every: 5000,
         }
     }
+}
+
+fn default_val_segments() -> usize {
+    4096
 }
 
 /// The whole training run.

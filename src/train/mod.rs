@@ -15,6 +15,8 @@ pub mod config;
 pub mod diffusion;
 pub mod losses;
 pub mod per;
+#[cfg(feature = "plot")]
+pub mod plot;
 pub mod qv;
 pub mod run;
 pub mod vae;
@@ -104,18 +106,36 @@ pub fn train(
     if matches!(stages, Stages::Vae | Stages::All) {
         let o = vae::train(&cfg, &seg, &stats, &split, &run, resume, progress)?;
         save_outcome(&o, "vae", &mut summary)?;
+        plot_stage(&run, "vae", progress);
         write_bundle(&cfg, &run, &stats, data, dataset_name, &summary)?;
     }
     if matches!(stages, Stages::Diffusion | Stages::All) {
         let o = diffusion::train(&cfg, &load("skill")?, &seg, &stats, &run, resume, progress)?;
         save_outcome(&o, "diffusion", &mut summary)?;
+        plot_stage(&run, "diffusion", progress);
         write_bundle(&cfg, &run, &stats, data, dataset_name, &summary)?;
     }
     if matches!(stages, Stages::Qv | Stages::All) {
-        let o = qv::train(&cfg, &load("skill")?, &load("denoiser")?, &seg, &stats, &run, resume, progress)?;
+        let o = qv::train(&cfg, &load("skill")?, &load("denoiser")?, &seg, &stats, &split, &run, resume, progress)?;
         save_outcome(&o, "qv", &mut summary)?;
+        plot_stage(&run, "qv", progress);
     }
     write_bundle(&cfg, &run, &stats, data, dataset_name, &summary)
+}
+
+/// Draws `OUT/plots/STAGE.png` from the stage's metrics log (with the `plot` feature); a plot
+/// that cannot be drawn is reported, not an error: the trained weights matter more.
+fn plot_stage(run: &RunDir, stage: &str, progress: &mut dyn Progress) {
+    #[cfg(feature = "plot")]
+    {
+        let out = run.root().join("plots").join(format!("{stage}.png"));
+        match plot::loss_curves(stage, &run.metrics(stage), &out) {
+            Ok(n) => progress.message(&format!("loss curves: {} ({n} panels)", out.display())),
+            Err(e) => progress.message(&format!("loss curves of {stage} not drawn: {e}")),
+        }
+    }
+    #[cfg(not(feature = "plot"))]
+    let _ = (run, stage, progress);
 }
 
 /// Writes `OUT/bundle` from the trained weights present in `OUT/weights` (seeded-random for the

@@ -8,6 +8,11 @@
 //!   `L_Q = mean w_IS·[(Q1 − y)² + (Q2 − y)²]`; new priorities are the mean |TD error|;
 //! * Polyak: θ̄ ← ρ·θ̄ + (1 − ρ)·θ.
 //!
+//! Held out: every `buffer_stride`-th segment of the run's validation split (up to
+//! `val_segments`) never enters the buffer; every `eval_every` steps the stage logs their mean
+//! |TD error| against the current V (`val_td`), and with `select = best_val_td` keeps the weights
+//! of the lowest one.
+//!
 //! Sampling hundreds of latents per state with a 500-step DDPM at every step is far too slow on
 //! any machine, so the latents for V come from a pool: `pool_states` states, each with
 //! `num_latents` latents drawn once with the configured sampler from the frozen μψ (the
@@ -21,8 +26,8 @@ use rand::Rng;
 use rand::seq::index::sample;
 
 use super::adam::Adam;
-use super::batch::take_rows as take;
-use super::config::{SegmentDiscount, ValueStates};
+use super::batch::{DataSplit, take_rows as take};
+use super::config::{QvSelect, SegmentDiscount, ValueStates};
 use super::diffusion::encode;
 use super::losses::expectile;
 use super::per::PrioritizedReplay;
@@ -46,6 +51,41 @@ struct Buffer {
     len: usize,
 }
 
+impl Buffer {
+    /// Encodes segments `ids` (posterior means) and gathers their returns, s_{t+H} and done flags.
+    fn build(skill: &SkillModel, seg: &SegmentIndex<'_>, stats: &Statistics, ids: &[usize], progress: &mut dyn Progress) -> Result<Self> {
+        let enc = encode(skill, seg, stats, ids, progress)?;
+        let mut buf = Buffer { s0: enc.states, z: enc.latents, returns: Vec::new(), next: Vec::new(), done: Vec::new(), len: ids.len() };
+        for chunk in ids.chunks(4096) {
+            let mut b = seg.gather(chunk)?;
+            stats.normalize_observations(&mut b.next_state);
+            buf.returns.extend(b.returns);
+            buf.next.extend(b.next_state);
+            buf.done.extend(b.done);
+        }
+        Ok(buf)
+    }
+}
+
+/// Mean over `buf` of the twin heads' mean |Q_i(s, z) − (R + γ_seg·(1 − done)·V(s_{t+H}))|, in
+/// chunks of 4096 rows (no gradients are taken).
+fn mean_td(q: &TwinQ, v: &ValueNet, buf: &Buffer, obs: usize, latent: usize, discount: f64, dev: &Device) -> Result<f64> {
+    let mut sum = 0.0f64;
+    let ids: Vec<usize> = (0..buf.len).collect();
+    for chunk in ids.chunks(4096) {
+        let s = take(&buf.s0, obs, chunk, dev)?;
+        let z = take(&buf.z, latent, chunk, dev)?;
+        let r = take(&buf.returns, 1, chunk, dev)?.squeeze(1)?;
+        let d = take(&buf.done, 1, chunk, dev)?.squeeze(1)?;
+        let v_next = v.forward(&take(&buf.next, obs, chunk, dev)?)?;
+        let y = (r + ((d.affine(-1.0, 1.0)? * v_next)? * discount)?)?;
+        let (q1, q2) = q.forward(&s, &z)?;
+        let td = (((&q1 - &y)?.abs()? + (&q2 - &y)?.abs()?)? * 0.5)?;
+        sum += td.sum_all()?.to_scalar::<f32>()? as f64;
+    }
+    Ok(sum / buf.len.max(1) as f64)
+}
+
 fn polyak(target: &HashMap<String, Tensor>, online: &VarMap, rho: f64) -> Result<HashMap<String, Tensor>> {
     let online = varmap_tensors(online);
     target
@@ -66,6 +106,7 @@ pub fn train(
     denoiser_weights: &HashMap<String, Tensor>,
     seg: &SegmentIndex<'_>,
     stats: &Statistics,
+    split: &DataSplit,
     run: &RunDir,
     resume: bool,
     progress: &mut dyn Progress,
@@ -76,22 +117,23 @@ pub fn train(
     let (obs, latent) = (m.q.obs_dim, m.q.latent_dim);
     let ckpt = run.checkpoints(STAGE)?;
 
-    // Replay buffer.
+    // Replay buffer (training split) and held-out segments (validation split).
     let t0 = std::time::Instant::now();
     let skill = SkillModel::new(&m.skill, VarBuilder::from_tensors(skill_weights.clone(), DType::F32, &dev))?;
-    let ids: Vec<usize> = (0..seg.len()).step_by(c.buffer_stride.max(1)).collect();
-    let enc = encode(&skill, seg, stats, &ids, progress)?;
-    let mut buf = Buffer { s0: enc.states, z: enc.latents, returns: Vec::new(), next: Vec::new(), done: Vec::new(), len: ids.len() };
-    for chunk in ids.chunks(4096) {
-        let mut b = seg.gather(chunk)?;
-        stats.normalize_observations(&mut b.next_state);
-        buf.returns.extend(b.returns);
-        buf.next.extend(b.next_state);
-        buf.done.extend(b.done);
-    }
+    let strided = |ids: &[usize]| -> Vec<usize> {
+        let mut ids = ids.to_vec();
+        ids.sort_unstable();
+        ids.into_iter().step_by(c.buffer_stride.max(1)).collect()
+    };
+    let buf = Buffer::build(&skill, seg, stats, &strided(&split.train), progress)?;
+    let val_ids: Vec<usize> = strided(&split.val).into_iter().take(c.val_segments).collect();
+    let val = Buffer::build(&skill, seg, stats, &val_ids, progress)?;
     let buffer_seconds = t0.elapsed().as_secs_f64();
     let reward_segments = buf.returns.iter().filter(|&&r| r > 0.0).count();
-    progress.message(&format!("replay buffer: {} segments ({} with reward) in {buffer_seconds:.1} s", buf.len, reward_segments));
+    progress.message(&format!(
+        "replay buffer: {} segments ({} with reward), {} held out, in {buffer_seconds:.1} s",
+        buf.len, reward_segments, val.len
+    ));
 
     // Latent pool for the V target.
     let schedule = Schedule::new(&m.schedule)?;
@@ -161,6 +203,7 @@ pub fn train(
     progress.stage_start(STAGE, c.steps, state.step);
     let started = std::time::Instant::now();
     let (mut ema_td, mut ema_v) = (0.0f64, 0.0f64);
+    let mut last_val_td = None;
     while state.step < c.steps {
         let lr = if c.lr_step_every > 0 { lr0 * c.lr_gamma.powi((state.step / c.lr_step_every) as i32) } else { lr0 };
         adam_q.set_lr(lr);
@@ -215,7 +258,20 @@ pub fn train(
             ("per_beta", beta),
             ("elapsed_s", started.elapsed().as_secs_f64()),
         ];
-        if state.step % 10 == 0 || state.step == c.steps {
+        let mut metrics = metrics.to_vec();
+        let evaluate = val.len > 0 && (state.step % c.eval_every.max(1) == 0 || state.step == c.steps);
+        if evaluate {
+            let val_td = mean_td(&q, &v, &val, obs, latent, discount, &dev)?;
+            metrics.push(("val_td", val_td));
+            last_val_td = Some(val_td);
+            if c.select == QvSelect::BestValTd && state.best_val.is_none_or(|b| val_td < b) {
+                state.best_val = Some(val_td);
+                state.best_step = Some(state.step);
+                save_tensors(&ckpt.join("best-q.safetensors"), &varmap_tensors(&q_vm))?;
+                save_tensors(&ckpt.join("best-value.safetensors"), &varmap_tensors(&v_vm))?;
+            }
+        }
+        if state.step % 10 == 0 || state.step == c.steps || evaluate {
             log.log(state.step, &metrics)?;
         }
         progress.step(state.step, &metrics);
@@ -234,9 +290,15 @@ pub fn train(
         }
     }
     progress.stage_end();
+    let (best_q, best_v) = (ckpt.join("best-q.safetensors"), ckpt.join("best-value.safetensors"));
     let mut weights = HashMap::new();
-    weights.insert("q".to_string(), varmap_tensors(&q_vm));
-    weights.insert("value".to_string(), varmap_tensors(&v_vm));
+    if c.select == QvSelect::BestValTd && best_q.exists() && best_v.exists() {
+        weights.insert("q".to_string(), load_tensors(&best_q)?);
+        weights.insert("value".to_string(), load_tensors(&best_v)?);
+    } else {
+        weights.insert("q".to_string(), varmap_tensors(&q_vm));
+        weights.insert("value".to_string(), varmap_tensors(&v_vm));
+    }
     Ok(StageOutcome {
         weights,
         summary: serde_json::json!({
@@ -252,6 +314,11 @@ pub fn train(
             "value_states": c.value_states,
             "final_td_abs_ema": ema_td,
             "final_v_mean_ema": ema_v,
+            "held_out_segments": val.len,
+            "final_val_td": last_val_td,
+            "select": c.select,
+            "best_val_td": state.best_val,
+            "best_step": state.best_step,
             "seconds": started.elapsed().as_secs_f64(),
         }),
     })
