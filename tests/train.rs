@@ -125,6 +125,7 @@ fn tiny_config() -> TrainConfig {
     c.qv.pool_states = 64;
     c.qv.buffer_stride = 2;
     c.qv.checkpoint_every = 40;
+    c.qv.eval_every = 20;
     c.planner.num_samples = 16;
     c
 }
@@ -142,11 +143,26 @@ fn first_last(path: &Path, key: &str) -> (f64, f64) {
 fn every_stage_learns_on_tiny_data_and_the_bundle_serves() {
     let tmp = tempfile::tempdir().unwrap();
     let data = tiny_dataset();
-    let m = diar::train::train(&tiny_config(), &data, "tiny", tmp.path(), Stages::All, false, &mut Silent).unwrap();
+    let mut cfg = tiny_config();
+    cfg.qv.select = diar::train::config::QvSelect::BestValTd;
+    let m = diar::train::train(&cfg, &data, "tiny", tmp.path(), Stages::All, false, &mut Silent).unwrap();
     assert!(m.provenance.notes.starts_with("trained"), "{}", m.provenance.notes);
-    for (stage, key) in [("vae", "loss"), ("diffusion", "loss"), ("qv", "loss_q")] {
+    for (stage, key) in [("vae", "loss"), ("diffusion", "loss"), ("qv", "loss_q"), ("qv", "val_td")] {
         let (first, last) = first_last(&tmp.path().join(format!("metrics/{stage}.jsonl")), key);
         assert!(last < first, "{stage}: {key} did not fall ({first} -> {last})");
+    }
+    // Best-val-TD selection: the bundle serves the checkpointed best Q and V.
+    let best_q = load_tensors(&tmp.path().join("checkpoints/qv/best-q.safetensors")).unwrap();
+    let served_q = load_tensors(&tmp.path().join("bundle/q.safetensors")).unwrap();
+    for (k, t) in &best_q {
+        assert_eq!(values(t), values(&served_q[k]), "{k}");
+    }
+    // Loss curves: one PNG per stage, a grid of 460×300 panels under a 40-pixel title.
+    for stage in ["vae", "diffusion", "qv"] {
+        let png = std::fs::read(tmp.path().join(format!("plots/{stage}.png"))).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{stage}");
+        let (w, h) = (u32::from_be_bytes(png[16..20].try_into().unwrap()), u32::from_be_bytes(png[20..24].try_into().unwrap()));
+        assert!(w % 460 == 0 && (h - 40) % 300 == 0 && h > 300, "{stage}: {w}x{h}");
     }
     let bundle = diar::Bundle::load(&tmp.path().join("bundle"), &Device::Cpu).unwrap();
     let planner = std::sync::Arc::new(diar::planner::Planner::from_bundle(bundle).unwrap());

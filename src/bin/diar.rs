@@ -4,6 +4,7 @@
 //! diar train {vae|diffusion|qv|all} --dataset FILE.hdf5 --out RUN_DIR [--preset paper|cpu]
 //!            [--config train.toml] [--resume] [--seed S] [--KEY VALUE]... [--set KEY=VALUE]...
 //! diar config [--preset P] [--set ...]          print the resolved configuration as TOML
+//! diar plot RUN_DIR                             redraw RUN_DIR/plots/<stage>.png from the metrics logs
 //! diar inspect BUNDLE_DIR                        verify a bundle and print its manifest summary
 //! ```
 
@@ -105,6 +106,11 @@ enum Command {
     Config {
         #[command(flatten)]
         cfg: ConfigArgs,
+    },
+    /// Draw a run's loss curves (`RUN_DIR/plots/STAGE.png`) from its metrics logs.
+    Plot {
+        /// Run directory (as given to `train --out`).
+        run: PathBuf,
     },
     /// Verify a bundle and summarise its manifest.
     Inspect {
@@ -227,6 +233,21 @@ fn main() -> Result<()> {
         Command::Config { cfg } => {
             let config = resolve(&cfg)?;
             print!("{}", toml::to_string_pretty(&config)?);
+        }
+        Command::Plot { run } => {
+            let mut drawn = 0;
+            for stage in ["vae", "diffusion", "qv"] {
+                let metrics = run.join("metrics").join(format!("{stage}.jsonl"));
+                if metrics.exists() {
+                    let out = run.join("plots").join(format!("{stage}.png"));
+                    let n = diar::train::plot::loss_curves(stage, &metrics, &out)?;
+                    println!("{}: {n} panels", out.display());
+                    drawn += 1;
+                }
+            }
+            if drawn == 0 {
+                bail!("{} has no metrics/<stage>.jsonl", run.display());
+            }
         }
         Command::Inspect { bundle } => {
             let b = diar::Bundle::load(&bundle, &candle_core::Device::Cpu)?;

@@ -6,6 +6,7 @@
 //!   bundle/                the servable bundle (updated after each stage)
 //!   checkpoints/<stage>/   latest.safetensors, best.safetensors, optimizer*.safetensors, state.json
 //!   metrics/<stage>.jsonl  one JSON object per logged step
+//!   plots/<stage>.png      loss curves, drawn when the stage ends (feature `plot`)
 //!   train_config.json      the resolved configuration
 //! ```
 
