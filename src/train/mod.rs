@@ -195,8 +195,11 @@ fn write_bundle(
         git_commit: std::env::var("DIAR_GIT_COMMIT").ok(),
         notes: if stages_done.len() == 3 {
             "trained: all three stages".into()
+        } else if complete.len() == 4 {
+            format!("trained: stages {stages_done:?} in this run, the other networks' weights taken from OUT/weights")
         } else {
-            format!("PARTIAL: stages complete {stages_done:?}; the other networks are seeded-random")
+            let random: Vec<&str> = ["skill", "denoiser", "q", "value"].into_iter().filter(|n| !complete.contains(n)).collect();
+            format!("PARTIAL: stages complete {stages_done:?}; seeded-random networks: {random:?}")
         },
         training: serde_json::json!({ "config": cfg, "stages": summary, "trained_networks": complete }),
     };
