@@ -156,9 +156,9 @@ impl Default for DiffusionStage {
 #[serde(rename_all = "snake_case")]
 pub enum SegmentDiscount {
     /// γ once per segment (LDCQ's code; the paper's Eq. 8 as written).
-    #[default]
     PerSegment,
-    /// γ^H per segment (a step-level discount).
+    /// γ^H per segment (a step-level discount): the default, see docs/training.md.
+    #[default]
     PerStep,
 }
 
@@ -240,7 +240,7 @@ impl Default for QvStage {
             batch: 128,
             adam: AdamConfig { lr: 5e-4, clip_grad_norm: 1.0, ..Default::default() },
             gamma: 0.995,
-            discount: SegmentDiscount::PerSegment,
+            discount: SegmentDiscount::PerStep,
             polyak: 0.995,
             expectile: 0.9,
             per_alpha: 0.7,
