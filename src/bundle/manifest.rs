@@ -151,6 +151,29 @@ pub struct Manifest {
     pub provenance: Provenance,
 }
 
+/// Largest integer a network config may hold (a width, a layer count, an embedding size).
+pub const MAX_CONFIG_SIZE: u64 = 1 << 16;
+
+/// Longest list a network config may hold (e.g. the denoiser's widths).
+pub const MAX_CONFIG_LIST: usize = 64;
+
+/// The first value of a network config beyond [`MAX_CONFIG_SIZE`] / [`MAX_CONFIG_LIST`], as
+/// (`.key` path, reason). Bounding them keeps a hostile manifest from making network
+/// construction loop or allocate without end before the weight files are compared with it.
+fn oversized(v: &serde_json::Value, at: &str) -> Option<(String, String)> {
+    match v {
+        serde_json::Value::Number(n) if n.as_u64().is_some_and(|n| n > MAX_CONFIG_SIZE) => {
+            Some((at.to_string(), format!("must be at most {MAX_CONFIG_SIZE}, got {n}")))
+        }
+        serde_json::Value::Array(a) if a.len() > MAX_CONFIG_LIST => {
+            Some((at.to_string(), format!("lists at most {MAX_CONFIG_LIST} entries, got {}", a.len())))
+        }
+        serde_json::Value::Array(a) => a.iter().enumerate().find_map(|(i, x)| oversized(x, &format!("{at}[{i}]"))),
+        serde_json::Value::Object(m) => m.iter().find_map(|(k, x)| oversized(x, &format!("{at}.{k}"))),
+        _ => None,
+    }
+}
+
 impl Manifest {
     /// Checks the manifest's internal consistency and that every network lists a SHA-256;
     /// `path` names the file in errors.
@@ -219,6 +242,21 @@ impl Manifest {
         for (field, got, want) in checks {
             if got != want {
                 return Err(bad(field, format!("is {got}, the manifest says {want}")));
+            }
+        }
+        let mut configs = vec![
+            ("networks.skill.config", serde_json::to_value(&n.skill.config)),
+            ("networks.denoiser.config", serde_json::to_value(&n.denoiser.config)),
+            ("networks.q.config", serde_json::to_value(&n.q.config)),
+            ("networks.value.config", serde_json::to_value(&n.value.config)),
+        ];
+        if let Some(p) = &n.prior {
+            configs.push(("networks.prior.config", serde_json::to_value(&p.config)));
+        }
+        for (field, cfg) in configs {
+            let cfg = cfg.map_err(|e| bad(field, e.to_string()))?;
+            if let Some((key, reason)) = oversized(&cfg, "") {
+                return Err(bad(&format!("{field}{key}"), reason));
             }
         }
         if let Some(p) = &n.prior {

@@ -31,7 +31,9 @@ impl SimpleBackend for Recorder {
     fn get(&self, s: Shape, name: &str, h: Init, dtype: DType, dev: &Device) -> Result<Tensor> {
         let spec = ParamSpec { shape: s.dims().to_vec(), init: h };
         self.0.lock().expect("recorder lock poisoned. This is a bug.").insert(name.to_string(), spec);
-        Tensor::zeros(s, dtype, dev)
+        // A zero scalar broadcast to the shape: recording allocates nothing, so a manifest asking
+        // for absurd sizes is refused by the weight-file check instead of aborting the process.
+        Tensor::zeros((), dtype, dev)?.broadcast_as(s)
     }
 
     fn get_unchecked(&self, name: &str, _dtype: DType, _dev: &Device) -> Result<Tensor> {
@@ -43,7 +45,7 @@ impl SimpleBackend for Recorder {
     }
 }
 
-/// Builds a network on zero tensors and returns every parameter it requested, by full name.
+/// Builds a network on (broadcast, unallocated) zero tensors and returns every parameter it requested, by full name.
 pub fn record_parameters<T>(
     build: impl FnOnce(VarBuilder) -> Result<T>,
 ) -> Result<BTreeMap<String, ParamSpec>> {
