@@ -369,8 +369,10 @@ impl WorkerState<'_> {
         if let Some((job, enqueued)) = self.plans.pop_front() {
             let waited = enqueued.elapsed();
             self.metrics.queue_wait(waited);
-            run_plan(job, waited);
+            // Out of the queue before the answer goes out, so that a client that has its answer
+            // never reads a queue depth still counting it.
             self.release(1);
+            run_plan(job, waited);
         }
         self.settle();
         progressed

@@ -71,7 +71,9 @@ pub struct Arrival {
 impl Arrival {
     fn now(metadata: &MetadataMap) -> Self {
         let at = Instant::now();
-        let deadline = grpc_timeout(metadata).map(|d| at + d.saturating_sub((d / 10).min(Duration::from_millis(2))));
+        // A fifth of the budget, at most 10 ms, is left for the answer to reach the client
+        // before tonic's own timer (the same `grpc-timeout`, on both ends) gives up.
+        let deadline = grpc_timeout(metadata).map(|d| at + d.saturating_sub((d / 5).min(Duration::from_millis(10))));
         Self { at, deadline }
     }
 
