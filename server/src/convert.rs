@@ -4,6 +4,7 @@
 
 use std::time::{Duration, SystemTime};
 
+use diar::bundle::Manifest;
 use diar::diffusion::{SamplerConfig, Schedule, Variance};
 use diar::planner::{EpisodeOptions, Mode, Plan, ReplanReason};
 
@@ -158,8 +159,15 @@ pub fn resolve_options(
     Ok(o)
 }
 
-/// Checks an observation's length and finiteness; errors name `field`.
-pub fn check_observation(obs: &[f32], obs_dim: usize, field: &str) -> Result<(), ServeError> {
+/// Largest accepted distance of an observation value from the training mean, in the model's
+/// standard deviations. Far beyond any real state, yet small enough that the networks stay
+/// finite: an unbounded finite value (1e27) overflows them to NaN.
+pub const MAX_OBSERVATION_Z: f64 = 1e4;
+
+/// Checks an observation's length, finiteness and range (at most [`MAX_OBSERVATION_Z`] standard
+/// deviations from the manifest's mean); errors name `field`.
+pub fn check_observation(obs: &[f32], manifest: &Manifest, field: &str) -> Result<(), ServeError> {
+    let obs_dim = manifest.obs_dim;
     if obs.is_empty() {
         return Err(ServeError::invalid(field, format!("is empty, the model expects {obs_dim} values")));
     }
@@ -168,6 +176,18 @@ pub fn check_observation(obs: &[f32], obs_dim: usize, field: &str) -> Result<(),
     }
     if let Some(i) = obs.iter().position(|v| !v.is_finite()) {
         return Err(ServeError::invalid(format!("{field}[{i}]"), format!("is not finite ({})", obs[i])));
+    }
+    let norm = &manifest.normalization;
+    for (i, ((&x, &mean), &std)) in obs.iter().zip(&norm.obs_mean).zip(&norm.obs_std).enumerate() {
+        let z = ((f64::from(x) - f64::from(mean)) / f64::from(std)).abs();
+        if !z.is_finite() || z > MAX_OBSERVATION_Z {
+            return Err(ServeError::invalid(
+                format!("{field}[{i}]"),
+                format!(
+                    "is {x}, {z:.3e} standard deviations from the training mean (the limit is {MAX_OBSERVATION_Z})"
+                ),
+            ));
+        }
     }
     Ok(())
 }

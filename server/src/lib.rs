@@ -7,7 +7,8 @@
 //! Layout: [`config`] (flags, env, TOML), [`pb`] (generated), [`convert`] (wire ↔ core, validation),
 //! [`status`] (the one error → status mapping), [`models`] (bundle registry and reload),
 //! [`episodes`] (episode table, TTL), [`worker`] (inference threads, request coalescing),
-//! [`service`] (handlers), [`health`], [`metrics`], [`shutdown`] (signals).
+//! [`service`] (handlers), [`limits`] (oversized messages), [`health`], [`metrics`], [`shutdown`]
+//! (signals).
 //!
 //! [`serve`] takes one [`Config`], a bound listener and a shutdown future, so tests start the
 //! server in-process on `127.0.0.1:0`.
@@ -18,6 +19,7 @@ pub mod config;
 pub mod convert;
 pub mod episodes;
 pub mod health;
+pub mod limits;
 pub mod metrics;
 pub mod models;
 pub mod pb;
@@ -123,7 +125,9 @@ pub async fn serve_with_listeners(
         Gate::new(cfg.auth_token.clone(), metrics.clone()),
     );
     let admin = InterceptedService::new(
-        AdminServiceServer::new(AdminSvc::new(Arc::clone(&state))),
+        AdminServiceServer::new(AdminSvc::new(Arc::clone(&state)))
+            .max_decoding_message_size(cfg.max_message_bytes)
+            .max_encoding_message_size(cfg.max_message_bytes),
         Gate::new(cfg.effective_admin_token().cloned(), metrics.clone()),
     );
     #[allow(unused_mut)]
@@ -131,7 +135,9 @@ pub async fn serve_with_listeners(
         // One span per call; the worker links its passes to it, handlers record the episode id.
         .trace_fn(|req| tracing::info_span!("rpc", path = %req.uri().path(), episode = tracing::field::Empty))
         .http2_keepalive_interval(Some(Duration::from_secs(30)))
-        .http2_keepalive_timeout(Some(Duration::from_secs(10)));
+        .http2_keepalive_timeout(Some(Duration::from_secs(10)))
+        // An oversized message is RESOURCE_EXHAUSTED (tonic says OUT_OF_RANGE).
+        .layer(limits::LimitLayer);
     #[cfg(feature = "tls")]
     if let (Some(cert), Some(key)) = (&cfg.tls_cert, &cfg.tls_key) {
         let read = |p: &std::path::Path| std::fs::read(p).with_context(|| format!("reading {}", p.display()));

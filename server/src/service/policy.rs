@@ -37,7 +37,7 @@ pub(crate) async fn act_one(
     if !state.ready.load(std::sync::atomic::Ordering::Acquire) {
         return Err(ServeError::Loading);
     }
-    convert::check_observation(&observation, entry.model.manifest().obs_dim, "observation")?;
+    convert::check_observation(&observation, entry.model.manifest(), "observation")?;
     tracing::Span::current().record("episode", entry.id.as_str());
     let item = ActItem { in_flight: entry.begin_step(&state.episodes), entry: Arc::clone(entry), observation, step };
     let mut results = state.worker.act(vec![item], arrival.at, arrival.deadline).await?;
@@ -132,11 +132,7 @@ impl PolicyService for PolicySvc {
                     ));
                 }
                 let entry = state.episodes.get(&a.episode_id).map_err(|e| e.in_field(&field))?;
-                convert::check_observation(
-                    &a.observation,
-                    entry.model.manifest().obs_dim,
-                    &format!("{field}.observation"),
-                )?;
+                convert::check_observation(&a.observation, entry.model.manifest(), &format!("{field}.observation"))?;
                 entries.push(entry);
             }
             let items: Vec<ActItem> = r
@@ -197,7 +193,7 @@ impl PolicyService for PolicySvc {
         unary(state, "Plan", arrival, async move {
             state.check_accepting()?;
             let model = state.registry.resolve(&r.model)?;
-            convert::check_observation(&r.observation, model.manifest().obs_dim, "observation")?;
+            convert::check_observation(&r.observation, model.manifest(), "observation")?;
             if let (Some(a), Some(b)) = (r.num_samples, r.options.as_ref().and_then(|o| o.num_samples))
                 && a != b
             {

@@ -81,7 +81,14 @@ async fn run(state: Arc<Shared>, mut inbound: Streaming<pb::EpisodeRequest>, tx:
                 set_reason(&mut owned, "stream_closed");
                 break Code::Ok;
             }
-            Err(status) => break status.code(),
+            Err(status) => {
+                // A message the codec refused (too large, undecodable) ends the stream with that
+                // error. Never waits: a vanished client may leave the channel full.
+                let status = crate::limits::remap(status);
+                let code = status.code();
+                let _ = tx.try_send(Err(status));
+                break code;
+            }
         };
         let step_arrival = Arrival { at: Instant::now(), deadline };
         let result = tokio::select! {
