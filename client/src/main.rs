@@ -6,8 +6,11 @@
 //!   models [--name NAME]                      loaded models as JSON
 //!   act --obs '[x, y, vx, vy]' [options]      one episode step, JSON out
 //!   replay --dataset FILE [options]           dataset observations through episodes; action agreement
-//!   bench --episodes N --duration S [--batch | --stream] [options]   bounded load generator
+//!   bench --episodes N --duration S [--batch | --stream] [shape] [options]   bounded load generator
 //! ```
+//! Bench shape and probes: `--rate` (steps/s per episode), `--ramp`, `--warmup`, `--connections`,
+//! `--group`, `--abandon-every`, `--server-pid` (samples VmRSS), `--metrics` (samples
+//! `/metrics`), `--sample-every`, `--settle`.
 //! Episode options (act, replay, bench): `--model`, `--seed`, `--mode`, `--num-samples`,
 //! `--sampler`, `--sampler-steps`, `--guidance-weight`, `--eta`, `--extra-steps`,
 //! `--revaluation-margin`, `--max-resamples`, `--check-after-plan`, `--min-steps-between`.
@@ -18,7 +21,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
-use diar_client::bench::{BenchConfig, BenchMode};
+use diar_client::bench::{BenchConfig, BenchMode, LoadShape, MetricsUrl, Probes};
 use diar_client::replay::ReplayConfig;
 use diar_client::{ClientConfig, DiarClient, json, pb};
 use serde_json::{Value, json};
@@ -125,8 +128,74 @@ enum Cmd {
         #[arg(long)]
         json: bool,
         #[command(flatten)]
+        shape: ShapeArgs,
+        #[command(flatten)]
         ep: EpisodeArgs,
     },
+}
+
+/// Load shape and server probes of `bench`.
+#[derive(Args, Debug, Clone)]
+struct ShapeArgs {
+    /// Steps per second per episode (per ActBatch group with --batch); unset: closed loop.
+    #[arg(long)]
+    rate: Option<f64>,
+    /// Seconds over which the episodes start, evenly spread.
+    #[arg(long, default_value_t = 0.0)]
+    ramp: f64,
+    /// Seconds at the start kept out of latency and throughput (errors always count).
+    #[arg(long, default_value_t = 0.0)]
+    warmup: f64,
+    /// HTTP/2 connections the episodes are spread over.
+    #[arg(long, default_value_t = 1)]
+    connections: usize,
+    /// Episodes per ActBatch call with --batch (0: all in one call).
+    #[arg(long, default_value_t = 0)]
+    group: usize,
+    /// Abandon every k-th episode at its end (not ended: the server's idle TTL reaps it; a
+    /// stream is dropped, and the server frees it at once). 0: none.
+    #[arg(long, default_value_t = 0)]
+    abandon_every: u64,
+    /// Sample this process's resident memory (/proc/PID/status VmRSS): the server's pid.
+    #[arg(long)]
+    server_pid: Option<u32>,
+    /// Sample the server's Prometheus endpoint (host:port or http://host:port/metrics).
+    #[arg(long)]
+    metrics: Option<String>,
+    /// Seconds between samples.
+    #[arg(long, default_value_t = 1.0)]
+    sample_every: f64,
+    /// After the load, wait up to this many seconds for diar_episodes_active to reach 0.
+    #[arg(long, default_value_t = 0.0)]
+    settle: f64,
+}
+
+impl ShapeArgs {
+    fn split(&self) -> anyhow::Result<(LoadShape, Probes)> {
+        let secs = |name: &str, v: f64| -> anyhow::Result<Duration> {
+            anyhow::ensure!(v.is_finite() && (0.0..=3600.0).contains(&v), "--{name} must be in [0, 3600] seconds");
+            Ok(Duration::from_secs_f64(v))
+        };
+        if let Some(r) = self.rate {
+            anyhow::ensure!(r.is_finite() && r > 0.0 && r <= 10_000.0, "--rate must be in (0, 10000] steps/s");
+        }
+        anyhow::ensure!(self.connections >= 1 && self.connections <= 1024, "--connections must be in 1..=1024");
+        let metrics = match &self.metrics {
+            Some(m) => Some(MetricsUrl::parse(m).map_err(|e| anyhow::anyhow!("--metrics {e}"))?),
+            None => None,
+        };
+        let shape = LoadShape {
+            rate: self.rate,
+            ramp: secs("ramp", self.ramp)?,
+            warmup: secs("warmup", self.warmup)?,
+            connections: self.connections,
+            group: self.group,
+            abandon_every: self.abandon_every,
+        };
+        let every = secs("sample-every", self.sample_every)?.max(Duration::from_millis(50));
+        let probes = Probes { server_pid: self.server_pid, metrics, every, settle: secs("settle", self.settle)? };
+        Ok((shape, probes))
+    }
 }
 
 /// Model, seed and episode options.
@@ -276,7 +345,7 @@ async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let report = diar_client::replay::replay(&client, &ds, &cfg).await?;
             if as_json { print_json(&report) } else { print!("{}", diar_client::replay::format(&report)) }
         }
-        Cmd::Bench { episodes, duration, batch, stream, steps_per_episode, max_calls, json: as_json, ep } => {
+        Cmd::Bench { episodes, duration, batch, stream, steps_per_episode, max_calls, json: as_json, shape, ep } => {
             anyhow::ensure!(episodes >= 1, "--episodes must be at least 1");
             anyhow::ensure!(duration > 0.0 && duration <= 3600.0, "--duration must be in (0, 3600] seconds");
             if !is_loopback(&cli.server) {
@@ -293,7 +362,9 @@ async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 mode,
                 seed: ep.seed.unwrap_or(0),
             };
-            let report = diar_client::bench::bench(&client, cfg).await?;
+            let (shape, probes) = shape.split()?;
+            anyhow::ensure!(shape.warmup < cfg.duration, "--warmup must be shorter than --duration");
+            let report = diar_client::bench::bench_with(&client, cfg, shape, probes).await?;
             if as_json { print_json(&report) } else { print!("{}", diar_client::bench::format(&report)) }
         }
     }
