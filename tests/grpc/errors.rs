@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 use diar_server::pb;
 use tonic::Code;
 
-use super::harness::{OBS, TestServer, act, assert_status, heavy_options, start_episode};
+use super::harness::{OBS, TestServer, act, assert_status, heavy_options, assert_deadline_hit, start_episode};
 
 fn act_req(id: &str, obs: &[f32]) -> pb::ActRequest {
     pb::ActRequest { episode_id: id.into(), observation: obs.to_vec(), step: None }
@@ -167,7 +167,7 @@ async fn deadline_exceeded_leaves_the_episode_usable() {
         tonic::Request::new(pb::ActRequest { episode_id: heavy.clone(), observation: OBS.to_vec(), step: Some(0) });
     req.set_timeout(Duration::from_millis(15));
     let t = Instant::now();
-    assert_status(c.act(req).await, Code::DeadlineExceeded, "deadline exceeded");
+    assert_deadline_hit(c.act(req).await);
     assert!(t.elapsed() < Duration::from_millis(500), "answered at the deadline, not after the work");
     // Retrying step 0 either replays the step that finished late or decides it now.
     let retry = c.act(pb::ActRequest { episode_id: heavy.clone(), observation: OBS.to_vec(), step: Some(0) }).await;
@@ -181,7 +181,7 @@ async fn deadline_exceeded_leaves_the_episode_usable() {
     let waiting = start_episode(&mut c, 1, Default::default()).await;
     let mut req = tonic::Request::new(act_req(&waiting, &OBS));
     req.set_timeout(Duration::from_millis(20));
-    assert_status(c.act(req).await, Code::DeadlineExceeded, "deadline exceeded");
+    assert_deadline_hit(c.act(req).await);
     assert!(busy.await.unwrap().is_ok());
     let s = c.get_episode(pb::GetEpisodeRequest { episode_id: waiting.clone() }).await.unwrap().into_inner();
     assert_eq!(s.steps, 0, "the expired step was dropped before it ran");

@@ -160,6 +160,34 @@ impl TestServer {
     }
 }
 
+impl TestServer {
+    /// The value of the sample `name` (with its labels, as exposed) on `/metrics`; 0 when absent.
+    pub async fn metric(&self, name: &str) -> f64 {
+        metric_value(&self.http_get("/metrics").await.1, name).unwrap_or(0.0)
+    }
+
+    /// Waits (at most `limit`) until the sample `name` equals `want`; returns how long it took.
+    pub async fn wait_metric(&self, name: &str, want: f64, limit: Duration) -> Duration {
+        let start = Instant::now();
+        loop {
+            let got = self.metric(name).await;
+            if got == want {
+                return start.elapsed();
+            }
+            assert!(start.elapsed() < limit, "{name} is {got}, not {want}, after {limit:?}");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+}
+
+/// The value of the sample `name` (exact name and labels) in a Prometheus exposition text.
+pub fn metric_value(text: &str, name: &str) -> Option<f64> {
+    text.lines()
+        .filter(|l| !l.starts_with('#'))
+        .find_map(|l| l.strip_prefix(name).and_then(|rest| rest.strip_prefix(' ')))
+        .and_then(|v| v.trim().parse().ok())
+}
+
 impl Drop for TestServer {
     fn drop(&mut self) {
         self.begin_stop();
@@ -210,5 +238,22 @@ pub fn assert_status<T: std::fmt::Debug>(r: Result<T, tonic::Status>, code: toni
             assert_eq!(s.code(), code, "code of {:?}", s.message());
             assert!(s.message().starts_with(prefix), "message {:?} should start with {prefix:?}", s.message());
         }
+    }
+}
+
+/// Asserts that a call failed because its deadline passed: the server's DEADLINE_EXCEEDED, or
+/// tonic's own timer (CANCELLED "Timeout expired"), which enforces the same `grpc-timeout` in the
+/// client's channel and on a loaded machine now and then fires before the server's answer
+/// arrives. Either way the call decided nothing the client saw.
+pub fn assert_deadline_hit<T: std::fmt::Debug>(r: Result<T, tonic::Status>) {
+    match r {
+        Ok(v) => panic!("expected a deadline failure, got Ok({v:?})"),
+        Err(s) => assert!(
+            s.code() == tonic::Code::DeadlineExceeded
+                || (s.code() == tonic::Code::Cancelled && s.message() == "Timeout expired"),
+            "expected DEADLINE_EXCEEDED, got {:?}: {:?}",
+            s.code(),
+            s.message()
+        ),
     }
 }

@@ -9,12 +9,19 @@
 //! * `lifecycle`: health transitions, idle TTL, graceful shutdown, startup failure.
 //! * `reload`: ReloadModels under traffic with a new and a corrupt bundle.
 //! * `metrics`: `/metrics` after traffic.
+//! * `faults`: vanished clients, abandoned episodes, corrupt reloads under load, a full queue, a
+//!   deadline shorter than a re-plan (SIGTERM against the binary: `server/tests/sigterm.rs`).
+//! * `fuzz`: property tests of request validation and bundle parsing (`PROPTEST_CASES`).
+//! * `security`: tokens on every RPC, TLS, loopback default, message size limits.
 
 mod harness;
 
 mod errors;
+mod faults;
+mod fuzz;
 mod lifecycle;
 mod metrics;
 mod reload;
 mod rpc;
+mod security;
 mod stream;
