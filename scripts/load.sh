@@ -1,0 +1,133 @@
+#!/usr/bin/env bash
+# Load test: one release diar-server on loopback, then `diar-client bench` at 1, 64, 256 and 1000
+# concurrent episodes for each transport (unary Act, ActBatch, StreamEpisode). Prints a table
+# (throughput, p50/p99/max, errors by code, server RSS) and checks the goal: 1000 episodes held
+# with no error other than RESOURCE_EXHAUSTED shedding, and p99 at most 3x the single-episode p99
+# of the same transport. Exit status 1 when the goal is missed.
+#
+# The load is paced (--rate steps/s per episode, default 0.25: an open loop, like robots stepping
+# at a fixed control rate) with few latents per plan (--num-samples, default 8), so that a 2-core
+# machine that also runs the load generator can hold 1000 episodes (250 steps/s offered); the
+# single-episode baseline runs at --single-rate (default 10 steps/s) to have enough samples for
+# its p99. The paper's 500 latents per plan is a different, compute-bound regime (see benches/).
+# Everything stays on 127.0.0.1 and every run is bounded by --duration.
+#
+#   scripts/load.sh                      # 20 s per run, 12 runs (about 5 minutes)
+#   scripts/load.sh --duration 8         # the short version
+#   scripts/load.sh --episodes "1 1000" --modes unary --rate 2
+#
+# Options: --duration S, --episodes "LIST", --modes "unary batch stream", --rate R,
+# --single-rate R, --num-samples N, --group G (episodes per ActBatch call), --models DIR, --port P,
+# --out DIR (JSON reports, default target/load), --no-build.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+duration=20
+episodes="1 64 256 1000"
+modes="unary batch stream"
+rate=0.25
+single_rate=10
+num_samples=8
+group=16
+models=models
+port=50151
+out=target/load
+build=1
+while [[ $# -gt 0 ]]; do
+  case $1 in
+    --duration) duration=$2; shift 2 ;;
+    --episodes) episodes=$2; shift 2 ;;
+    --modes) modes=$2; shift 2 ;;
+    --rate) rate=$2; shift 2 ;;
+    --single-rate) single_rate=$2; shift 2 ;;
+    --num-samples) num_samples=$2; shift 2 ;;
+    --group) group=$2; shift 2 ;;
+    --models) models=$2; shift 2 ;;
+    --port) port=$2; shift 2 ;;
+    --out) out=$2; shift 2 ;;
+    --no-build) build=0; shift ;;
+    -h|--help) sed -n '2,25p' "$0"; exit 0 ;;
+    *) echo "unknown option $1 (see --help)" >&2; exit 2 ;;
+  esac
+done
+
+export RAYON_NUM_THREADS="${RAYON_NUM_THREADS:-1}"
+if [[ $build -eq 1 ]]; then
+  cargo build --release -q -p diar-server -p diar-client
+fi
+target_dir=$(cargo metadata --format-version 1 --no-deps | python3 -c 'import json, sys; print(json.load(sys.stdin)["target_directory"])')
+server_bin=${DIAR_SERVER_BIN:-$target_dir/release/diar-server}
+client_bin=$target_dir/release/diar-client
+mkdir -p "$out"
+rm -f "$out"/run-*.json
+
+metrics_port=$((port + 1))
+"$server_bin" --addr "127.0.0.1:$port" --metrics-addr "127.0.0.1:$metrics_port" --models "$models" \
+  --max-episodes 1100 --log warn >"$out/server.log" 2>&1 &
+server_pid=$!
+trap 'kill "$server_pid" 2>/dev/null || true; wait "$server_pid" 2>/dev/null || true' EXIT
+"$client_bin" --server "127.0.0.1:$port" health --wait 60 >/dev/null
+
+echo "== load: $(date -u '+%Y-%m-%d %H:%M UTC'), $(nproc) cores, load average $(cut -d' ' -f1-3 /proc/loadavg)"
+echo "   $rate steps/s per episode ($single_rate for the single-episode baseline), $num_samples latents per plan,"
+echo "   $duration s per run, ActBatch groups of $group"
+for mode in $modes; do
+  for n in $episodes; do
+    flags=()
+    case $mode in
+      batch) flags+=(--batch --group "$group") ;;
+      stream) flags+=(--stream) ;;
+      unary) ;;
+      *) echo "unknown mode $mode" >&2; exit 2 ;;
+    esac
+    conns=$(( n >= 256 ? 4 : 1 ))
+    r=$rate
+    [[ $n -eq 1 ]] && r=$single_rate
+    ramp=$(( n > 1 ? 2 : 0 ))
+    timeout $((duration + 90)) "$client_bin" --server "127.0.0.1:$port" bench --json \
+      --episodes "$n" --duration "$duration" --rate "$r" --ramp "$ramp" --warmup 3 \
+      --connections "$conns" --steps-per-episode 300 --num-samples "$num_samples" \
+      --server-pid "$server_pid" --metrics "127.0.0.1:$metrics_port" --sample-every 1 --settle 30 \
+      "${flags[@]}" >"$out/run-$mode-$n.json"
+    echo "   $mode x $n done"
+  done
+done
+
+python3 - "$out" <<'EOF'
+import glob, json, os, sys
+
+out = sys.argv[1]
+runs = [json.load(open(p)) for p in glob.glob(os.path.join(out, "run-*.json"))]
+order = {"unary": 0, "batch": 1, "stream": 2}
+runs.sort(key=lambda r: (order.get(r["mode"], 9), r["episodes_at_once"]))
+print()
+print("| transport | episodes | steps/s | calls/s | p50 ms | p99 ms | max ms | errors by code | server RSS max MiB | active after |")
+print("|---|---|---|---|---|---|---|---|---|---|")
+single = {}
+ok = True
+for r in runs:
+    lat = r["latency"] or {}
+    rss = (r["server"].get("rss_kib") or {}).get("max")
+    errs = r["errors_by_code"] or {}
+    end = (r.get("metrics_end") or {}).get("episodes_active")
+    rss_s = f"{rss / 1024:.0f}" if rss else "-"
+    errs_s = ", ".join(f"{k} {v}" for k, v in errs.items()) or "0"
+    print(f"| {r['mode']} | {r['episodes_at_once']} | {r['steps_per_s']:.0f} | {r['calls_per_s']:.0f} | "
+          f"{lat.get('p50_ms', 0):.2f} | {lat.get('p99_ms', 0):.2f} | {lat.get('max_ms', 0):.2f} | "
+          f"{errs_s} | {rss_s} | {'-' if end is None else f'{end:.0f}'} |")
+    if r["episodes_at_once"] == 1:
+        single[r["mode"]] = lat.get("p99_ms")
+print()
+for r in runs:
+    if r["episodes_at_once"] != max(x["episodes_at_once"] for x in runs if x["mode"] == r["mode"]):
+        continue
+    n, mode = r["episodes_at_once"], r["mode"]
+    bad = {k: v for k, v in (r["errors_by_code"] or {}).items() if k != "RESOURCE_EXHAUSTED"}
+    p99, base = r["latency"]["p99_ms"] if r["latency"] else None, single.get(mode)
+    ratio = p99 / base if p99 and base else None
+    held = not bad and (ratio is None or ratio <= 3.0) and r["steps"] > 0
+    ok &= held
+    ratio_s = f"{ratio:.2f}x the single-episode p99" if ratio else "no single-episode baseline"
+    print(f"goal {mode} x {n}: {'held' if held else 'MISSED'} (errors other than shedding: {bad or 0}; p99 {ratio_s})")
+sys.exit(0 if ok else 1)
+EOF
