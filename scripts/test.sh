@@ -22,8 +22,9 @@ echo "== cargo test --release --workspace"
 cargo test --release --workspace
 
 # The Python client tests start the real server binary.
-echo "== cargo build --release -p diar-server"
-cargo build --release -p diar-server
+# (With the features the workspace tests enabled, so nothing is rebuilt.)
+echo "== cargo build --release -p diar-server -p diar-client"
+cargo build --release -p diar-server -p diar-client --features diar-server/tls
 target_dir=$(cargo metadata --format-version 1 --no-deps | python3 -c 'import json, sys; print(json.load(sys.stdin)["target_directory"])')
 export DIAR_SERVER_BIN="$target_dir/release/diar-server"
 
@@ -35,6 +36,10 @@ if [[ -f client/python/pyproject.toml ]]; then
   "$venv/bin/python" -m pip install --quiet -e "client/python[test]"
   "$venv/bin/python" -m pytest -q client/python/tests
 fi
+
+# A 30-second soak: steady load with abandoned episodes; flat memory, every episode freed.
+echo "== scripts/soak.sh --seconds 30"
+./scripts/soak.sh --no-build --seconds 30
 
 # deploy/: static validation and a live server + Prometheus check of the dashboard's queries.
 echo "== scripts/check_deploy.sh"
