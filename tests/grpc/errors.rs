@@ -5,7 +5,9 @@ use std::time::{Duration, Instant};
 use diar_server::pb;
 use tonic::Code;
 
-use super::harness::{OBS, TestServer, act, assert_status, heavy_options, assert_deadline_hit, start_episode};
+use super::harness::{
+    OBS, TestServer, act, assert_deadline_hit, assert_status, heavy_options, occupy_worker, start_episode,
+};
 
 fn act_req(id: &str, obs: &[f32]) -> pb::ActRequest {
     pb::ActRequest { episode_id: id.into(), observation: obs.to_vec(), step: None }
@@ -114,15 +116,6 @@ async fn too_many_episodes_is_resource_exhausted() {
     assert_status(third, Code::ResourceExhausted, "too many episodes (limit 2)");
     c.end_episode(pb::EndEpisodeRequest { episode_id: a }).await.unwrap();
     start_episode(&mut c, 2, Default::default()).await;
-}
-
-/// Starts a slow first step on a fresh heavy episode; returns its task once it is running.
-async fn occupy_worker(server: &TestServer) -> tokio::task::JoinHandle<Result<pb::ActResponse, tonic::Status>> {
-    let mut c = server.policy().await;
-    let heavy = start_episode(&mut c, 0, heavy_options()).await;
-    let task = tokio::spawn(async move { act(&mut c, &heavy, &OBS).await });
-    tokio::time::sleep(Duration::from_millis(40)).await;
-    task
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -18,8 +18,8 @@ use tonic::Code;
 use tonic::transport::Channel;
 
 use super::harness::{
-    OBS, TestServer, act, cuttable_proxy, edit_manifest, heavy_options, metric_value, assert_deadline_hit, start_episode,
-    write_tiny,
+    OBS, TestServer, act, assert_deadline_hit, cuttable_proxy, edit_manifest, heavy_options, metric_value, occupy_worker,
+    start_episode, write_tiny,
 };
 
 const ACTIVE: &str = "diar_episodes_active";
@@ -253,12 +253,7 @@ async fn a_full_queue_sheds_and_recovers() {
         ids.push(start_episode(&mut c, seed, Default::default()).await);
     }
     // The worker is busy with a slow re-plan; 24 steps arrive at once.
-    let heavy = start_episode(&mut c, 99, heavy_options()).await;
-    let busy = {
-        let mut c = c.clone();
-        tokio::spawn(async move { act(&mut c, &heavy, &OBS).await })
-    };
-    tokio::time::sleep(Duration::from_millis(40)).await;
+    let busy = occupy_worker(&server).await;
     let calls: Vec<_> = ids
         .iter()
         .map(|id| {

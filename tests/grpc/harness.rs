@@ -257,3 +257,12 @@ pub fn assert_deadline_hit<T: std::fmt::Debug>(r: Result<T, tonic::Status>) {
         ),
     }
 }
+
+/// Starts a slow first step on a fresh heavy episode; returns its task once it is running.
+pub async fn occupy_worker(server: &TestServer) -> tokio::task::JoinHandle<Result<pb::ActResponse, tonic::Status>> {
+    let mut c = server.policy().await;
+    let heavy = start_episode(&mut c, 0, heavy_options()).await;
+    let task = tokio::spawn(async move { act(&mut c, &heavy, &OBS).await });
+    tokio::time::sleep(Duration::from_millis(40)).await;
+    task
+}
