@@ -51,22 +51,9 @@ while [[ $# -gt 0 ]]; do
   esac
 done
 
-export RAYON_NUM_THREADS="${RAYON_NUM_THREADS:-1}"
-if [[ $build -eq 1 ]]; then
-  cargo build --release -q -p diar-server -p diar-client
-fi
-target_dir=$(cargo metadata --format-version 1 --no-deps | python3 -c 'import json, sys; print(json.load(sys.stdin)["target_directory"])')
-server_bin=${DIAR_SERVER_BIN:-$target_dir/release/diar-server}
-client_bin=$target_dir/release/diar-client
-mkdir -p "$out"
+source scripts/lib/release_server.sh
 rm -f "$out"/run-*.json
-
-metrics_port=$((port + 1))
-"$server_bin" --addr "127.0.0.1:$port" --metrics-addr "127.0.0.1:$metrics_port" --models "$models" \
-  --max-episodes 1100 --log warn >"$out/server.log" 2>&1 &
-server_pid=$!
-trap 'kill "$server_pid" 2>/dev/null || true; wait "$server_pid" 2>/dev/null || true' EXIT
-"$client_bin" --server "127.0.0.1:$port" health --wait 60 >/dev/null
+start_release_server --max-episodes 1100
 
 echo "== load: $(date -u '+%Y-%m-%d %H:%M UTC'), $(nproc) cores, load average $(cut -d' ' -f1-3 /proc/loadavg)"
 echo "   $rate steps/s per episode ($single_rate for the single-episode baseline), $num_samples latents per plan,"
