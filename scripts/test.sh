@@ -22,7 +22,7 @@ echo "== cargo test --release --workspace"
 cargo test --release --workspace
 
 # The Python client tests start the real server binary.
-# (With the features the workspace tests enabled, so nothing is rebuilt.)
+# (`tls` on, as the workspace tests built it, so tonic is not rebuilt for a second feature set.)
 echo "== cargo build --release -p diar-server -p diar-client"
 cargo build --release -p diar-server -p diar-client --features diar-server/tls
 target_dir=$(cargo metadata --format-version 1 --no-deps | python3 -c 'import json, sys; print(json.load(sys.stdin)["target_directory"])')

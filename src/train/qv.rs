@@ -248,7 +248,7 @@ pub fn train(
         let v_mean = v_s.mean_all()?.to_scalar::<f32>()? as f64;
         ema_td = if state.step == 1 { td_mean } else { 0.99 * ema_td + 0.01 * td_mean };
         ema_v = if state.step == 1 { v_mean } else { 0.99 * ema_v + 0.01 * v_mean };
-        let metrics = [
+        let mut metrics = vec![
             ("loss_q", lq),
             ("loss_v", lv),
             ("td_abs", td_mean),
@@ -258,7 +258,6 @@ pub fn train(
             ("per_beta", beta),
             ("elapsed_s", started.elapsed().as_secs_f64()),
         ];
-        let mut metrics = metrics.to_vec();
         let evaluate = val.len > 0 && (state.step % c.eval_every.max(1) == 0 || state.step == c.steps);
         if evaluate {
             let val_td = mean_td(&q, &v, &val, obs, latent, discount, &dev)?;
