@@ -36,6 +36,23 @@ def test_episode_seeds_are_deterministic_and_distinct():
     assert all(0 <= a < 2**32 and 0 <= b < 2**64 for a, b in seeds)
 
 
+def test_first_reach_credit_and_held_fraction():
+    """The reference code's credit: T - k from the first rewarded (0-based) step k, else 0."""
+    never = evaluate.Episode(0, 0, 1, 2)
+    for t in range(300):
+        never.record(t, (0.0, 0.0), "none", 0.0, False)
+    assert never.first_reach_return(300) == 0.0 and never.held_fraction() is None
+    e = evaluate.Episode(0, 1, 1, 2)
+    rewards = [0.0] * 100 + [1.0, 1.0, 0.0, 1.0] + [0.0] * 196  # arrives at step 100, then 3 of 200 steps in
+    for t, r in enumerate(rewards):
+        e.record(t, (0.0, 0.0), "none", r, False)
+    assert e.first_success_step == 100 and e.ret == 3.0
+    assert e.first_reach_return(300) == 200.0
+    assert e.held_fraction() == pytest.approx(3 / 200)
+    j = e.to_json("umaze")
+    assert j["first_reach_return"] == 200.0 and j["held_fraction"] == pytest.approx(0.015)
+
+
 def test_two_episode_umaze_evaluation(tmp_path):
     res, stdout = _eval(tmp_path, "unary", "--episodes", "2", "--seeds", "1", "--mode", "diar",
                         "--num-samples", "8", "--sampler", "ddim", "--sampler-steps", "5")
@@ -51,11 +68,15 @@ def test_two_episode_umaze_evaluation(tmp_path):
         assert e["normalized_score"] == pytest.approx(100 * (e["return"] - ref["ref_min_score"])
                                                       / (ref["ref_max_score"] - ref["ref_min_score"]))
         assert e["success"] == (e["return"] > 0)
+        assert e["first_reach_return"] == (300 - e["first_success_step"] if e["success"] else 0.0)
+        assert e["first_reach_return"] >= e["return"]
         assert e["server_summary"]["steps"] == "300"
         assert int(e["server_summary"]["replans_by_reason"]["horizon"]) == e["replans"]["horizon"]
     lat = res["latency_ms"]["all"]
     assert lat["count"] == 600 and lat["p50"] <= lat["p90"] <= lat["p99"] <= lat["max"]
     assert "D4RL normalized score" in stdout and "p99" in stdout and "success rate" in stdout
+    assert "first-reach score" in stdout
+    assert o["first_reach_score_mean"] >= o["normalized_score_mean"]
 
 
 def test_vector_and_stream_modes_agree_and_plot(tmp_path):

@@ -13,6 +13,14 @@ reward; its score is D4RL's normalisation ``100 (R - min) / (max - min)``. A see
 that of its mean return; the overall score is the mean over seeds ± the standard deviation over
 seeds (ddof 0). "Success" means the ball was within 0.5 of the goal at least once.
 
+A second score is reported beside it, never instead of it: the **first-reach score**, the protocol
+of the public reference code (LDCQ's and the third-party DIAR port's evaluation loops). An
+episode that first earns a reward at step k (0-based) of T is credited ``T - k``, as if the ball
+stayed in the goal from then on; an episode that never reaches it is credited 0. The credit is
+normalised like a return. It is an upper bound on the D4RL score of the same episodes, and the
+two differ exactly by the steps spent outside the goal after the first arrival ("held" is the
+fraction of those steps spent inside it).
+
 Episode ``e`` of seed ``s`` resets the env and seeds the server episode from
 ``numpy.random.SeedSequence([s, e])``, so a result does not depend on ``--vector`` or on the
 order episodes run in. Every episode is a fresh server episode (StartEpisode ... EndEpisode).
@@ -92,6 +100,16 @@ class Episode:
             self.first_success_step = t
         self.steps += 1
 
+    def first_reach_return(self, horizon: int) -> float:
+        """The reference code's credit: ``horizon - k`` for the first rewarded step k, else 0."""
+        return float(horizon - self.first_success_step) if self.first_success_step is not None else 0.0
+
+    def held_fraction(self) -> float | None:
+        """Fraction of the steps from the first arrival on that earned a reward (None if never)."""
+        if self.first_success_step is None:
+            return None
+        return self.ret / (self.steps - self.first_success_step)
+
     def to_json(self, maze: str) -> dict:
         from .envs import normalized_score
 
@@ -99,6 +117,7 @@ class Episode:
             "seed": self.seed, "episode": self.episode, "env_seed": self.env_seed, "server_seed": self.server_seed,
             "episode_id": self.episode_id, "return": self.ret, "normalized_score": normalized_score(maze, self.ret),
             "success": self.first_success_step is not None, "first_success_step": self.first_success_step,
+            "first_reach_return": self.first_reach_return(self.steps), "held_fraction": self.held_fraction(),
             "steps": self.steps, "replans": dict(self.replans), "server_summary": self.server_summary,
         }
 
@@ -271,6 +290,7 @@ class Evaluator:
                 "seed": seed,
                 "episodes": len(eps),
                 "normalized_score": normalized_score(self.maze, float(rets.mean())),
+                "first_reach_score": normalized_score(self.maze, float(np.mean([e.first_reach_return(e.steps) for e in eps]))),
                 "return_mean": float(rets.mean()),
                 "return_std": float(rets.std()),
                 "success_rate": float(np.mean([e.first_success_step is not None for e in eps])),
@@ -278,6 +298,8 @@ class Evaluator:
             })
         rets = np.array([e.ret for e in episodes])
         seed_scores = np.array([s["normalized_score"] for s in per_seed])
+        reach_scores = np.array([s["first_reach_score"] for s in per_seed])
+        reached = [e for e in episodes if e.first_success_step is not None]
         ep_scores = np.array([normalized_score(self.maze, r) for r in rets])
         total_steps = int(sum(e.steps for e in episodes))
         return {
@@ -298,6 +320,10 @@ class Evaluator:
                 "normalized_score_mean": float(seed_scores.mean()),
                 "normalized_score_std_over_seeds": float(seed_scores.std()),
                 "normalized_score_std_over_episodes": float(ep_scores.std()),
+                "first_reach_score_mean": float(reach_scores.mean()),
+                "first_reach_score_std_over_seeds": float(reach_scores.std()),
+                "first_reach_step_median": float(np.median([e.first_success_step for e in reached])) if reached else None,
+                "held_fraction_mean": float(np.mean([e.held_fraction() for e in reached])) if reached else None,
                 "return_mean": float(rets.mean()),
                 "return_std": float(rets.std()),
                 "success_rate": float(np.mean([e.first_success_step is not None for e in episodes])),
@@ -379,7 +405,11 @@ def format_report(res: dict) -> str:
         f"(mean ± std over {len(res['per_seed'])} seeds; std over episodes {o['normalized_score_std_over_episodes']:.1f})",
         f"raw return: {o['return_mean']:.2f} ± {o['return_std']:.2f} over {o['episodes']} episodes "
         f"(D4RL min {res['d4rl']['ref_min_score']}, max {res['d4rl']['ref_max_score']})",
-        f"success rate (goal reached at least once): {o['success_rate']:.3f}",
+        f"first-reach score (reference code's protocol: T - k from the first reward on): "
+        f"{o['first_reach_score_mean']:.1f} ± {o['first_reach_score_std_over_seeds']:.1f}",
+        f"success rate (goal reached at least once): {o['success_rate']:.3f}"
+        + (f"; first reach at step {o['first_reach_step_median']:.0f} (median), then {100 * o['held_fraction_mean']:.0f} % "
+           "of the steps in the goal" if o["first_reach_step_median"] is not None else ""),
         f"replans per episode: start {r['start']:.2f}, horizon {r['horizon']:.2f}, revaluation {r['revaluation']:.2f}",
     ]
     for key, label in (("all", "all calls"), ("replan_calls", "re-planning calls"), ("plain_calls", "other calls")):
