@@ -3,6 +3,8 @@
     python -m diar_sim.checks skill-replay --bundle DIR --dataset FILE.hdf5 [--segments 200]
     python -m diar_sim.checks value-map --bundle DIR --maze umaze --out v.png
     python -m diar_sim.checks loss-curves --run RUN_DIR --out DIR
+    python -m diar_sim.checks sampler --server HOST:PORT --model NAME --bundle DIR --dataset FILE.hdf5 \
+        [--sampler ddim:10 --sampler ddpm:5] [--segments 48] [--samples 64]
 
 * ``skill-replay``: encodes held-out dataset segments with the bundle's encoder (numpy
   re-implementation, :mod:`diar_sim.model_np`), puts the ball at each segment's start state and
@@ -10,6 +12,13 @@
   error against the dataset's s_{t+H}, the state decoder's prediction error, and two baselines:
   the dataset's own actions replayed open-loop (the simulator's reproducibility) and the policy
   with a latent of another segment (how much the latent matters).
+* ``sampler``: compares the served samplers (``KIND:STEPS``; for ``ddpm`` STEPS are the extra
+  steps at t = 1) on held-out dataset states. For each segment it asks the server for a plan with
+  every candidate latent (``Plan``, same seed for every sampler) and reports how far the samples
+  lie from the segment's own encoder latent against other segments' latents, their spread against
+  the encoder's, the chosen latent's Q, and what happens when the chosen skill is executed in
+  PointMaze for H steps: the distance to the state decoder's prediction ŝ_{t+H} (does the plan do
+  what it promised?) and the distance moved.
 * ``value-map``: V(x, y, vx = vy = 0) on a grid over the maze, drawn as a heat-map PNG with the
   walls and the evaluation goal; reports whether V rises toward the goal.
 """
@@ -81,6 +90,89 @@ def skill_replay(bundle_dir: str, dataset: str, segments: int = 200, seed: int =
         "dataset_actions_replayed_error": float(np.mean(data_err)),
         "other_segment_latent_error": float(np.mean(shuffled_err)),
         "state_decoder_position_error": float(np.linalg.norm(pred[:, :2] - target, axis=1).mean()),
+    }
+
+
+def _parse_sampler(text: str) -> tuple[str, int]:
+    kind, _, steps = text.partition(":")
+    if kind not in ("ddim", "ddpm") or not steps.isdigit():
+        raise SystemExit(f"--sampler {text!r}: expected ddim:STEPS or ddpm:EXTRA_STEPS")
+    return kind, int(steps)
+
+
+def sampler_check(server: str, model: str, bundle_dir: str, dataset: str, samplers: list[str],
+                  segments: int = 48, samples: int = 64, seed: int = 0) -> dict:
+    """See the module doc (``sampler``). Returns one row of statistics per sampler."""
+    import h5py
+
+    from .client import DiarClient
+
+    b = Bundle(bundle_dir)
+    h = b.horizon
+    with h5py.File(dataset, "r") as f:
+        maze = _maze_from_attrs(f)
+        obs = f["observations"][:]
+        act = f["actions"][:]
+    rng = np.random.default_rng(seed)
+    starts = rng.integers(0, len(obs) - h - 1, size=segments)
+    s_seq = np.stack([b.normalize(obs[t : t + h]) for t in starts])
+    a_seq = np.stack([act[t : t + h] for t in starts]).astype(np.float64)
+    z_enc, z_std = b.encode(s_seq, a_seq)
+    env = make_pointmaze(get_maze(maze), seed=seed)
+
+    def execute(t, latent):
+        set_ball_state(env, obs[t, :2], obs[t, 2:])
+        s = obs[t].astype(np.float64)
+        for _ in range(h):
+            a = b.env_action(b.policy(b.normalize(s), latent)[0])
+            s = env.point_env.step(np.asarray(a, dtype=np.float64))[0]
+        return s[:2]
+
+    rows = {}
+    with DiarClient(server) as c:
+        c.wait_for_serving(timeout=120)
+        for spec in samplers:
+            kind, steps = _parse_sampler(spec)
+            opts = {"sampler": kind, "mode": "no_revaluation"}
+            opts["sampler_steps" if kind == "ddim" else "extra_steps"] = steps
+            own, other, q_best, q_mean, follow, moved, norms = [], [], [], [], [], [], []
+            pooled = []
+            for i, t in enumerate(starts):
+                r = c.plan(obs[t], model=model, num_samples=samples, seed=seed * 100_003 + i, options=opts,
+                           timeout=600)
+                z = np.array([list(cand.latent) for cand in r.candidates], dtype=np.float64)
+                pooled.append(z)
+                d = np.linalg.norm(z[:, None, :] - z_enc[None, :, :], axis=-1)  # (samples, segments)
+                own.append(d[:, i].mean())
+                other.append(np.delete(d, i, axis=1).mean())
+                norms.append(np.linalg.norm(z, axis=1).mean())
+                qs = np.array([cand.q for cand in r.candidates])
+                q_best.append(r.best.q)
+                q_mean.append(qs.mean())
+                end = execute(t, np.array(r.best.latent, dtype=np.float64))
+                follow.append(np.linalg.norm(end - np.array(r.predicted_future_state[:2])))
+                moved.append(np.linalg.norm(end - obs[t, :2]))
+            pooled = np.concatenate(pooled)
+            rows[spec] = {
+                "mean_dist_to_own_encoder_latent": float(np.mean(own)),
+                "mean_dist_to_other_encoder_latents": float(np.mean(other)),
+                "sample_norm_mean": float(np.mean(norms)),
+                "marginal_std_over_encoder": float(np.mean(pooled.std(axis=0) / z_enc.std(axis=0))),
+                "q_best_mean": float(np.mean(q_best)),
+                "q_mean": float(np.mean(q_mean)),
+                "executed_vs_predicted_error": float(np.mean(follow)),
+                "executed_vs_predicted_error_median": float(np.median(follow)),
+                "executed_distance_moved": float(np.mean(moved)),
+            }
+    return {
+        "maze": maze,
+        "model": model,
+        "segments": int(segments),
+        "samples_per_segment": int(samples),
+        "encoder_latent_norm_mean": float(np.linalg.norm(z_enc, axis=1).mean()),
+        "encoder_std_mean": float(z_std.mean()),
+        "data_distance_moved": float(np.linalg.norm(obs[starts + h, :2] - obs[starts, :2], axis=1).mean()),
+        "samplers": rows,
     }
 
 
@@ -204,8 +296,20 @@ def main(argv=None) -> int:
     lc = sub.add_parser("loss-curves")
     lc.add_argument("--run", required=True)
     lc.add_argument("--out", required=True)
+    sc = sub.add_parser("sampler")
+    sc.add_argument("--server", required=True)
+    sc.add_argument("--model", default="")
+    sc.add_argument("--bundle", required=True)
+    sc.add_argument("--dataset", required=True)
+    sc.add_argument("--sampler", action="append", help="KIND:STEPS, repeatable (default ddim:10 and ddpm:5)")
+    sc.add_argument("--segments", type=int, default=48)
+    sc.add_argument("--samples", type=int, default=64)
+    sc.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
-    if a.cmd == "skill-replay":
+    if a.cmd == "sampler":
+        res = sampler_check(a.server, a.model, a.bundle, a.dataset, a.sampler or ["ddim:10", "ddpm:5"],
+                            a.segments, a.samples, a.seed)
+    elif a.cmd == "skill-replay":
         res = skill_replay(a.bundle, a.dataset, a.segments, a.seed)
     elif a.cmd == "loss-curves":
         res = loss_curves(a.run, a.out)
