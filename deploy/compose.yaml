@@ -15,6 +15,7 @@ services:
       DIAR_ADDR: 0.0.0.0:50051
       DIAR_METRICS_ADDR: 0.0.0.0:9464
       DIAR_MODELS: /models
+      DIAR_DEFAULT_MODEL: maze2d-umaze
       DIAR_WORKERS: "1"
       DIAR_COMPUTE_THREADS: "2"
       DIAR_SHUTDOWN_GRACE: 2s

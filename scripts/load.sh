@@ -17,7 +17,8 @@
 #   scripts/load.sh --episodes "1 1000" --modes unary --rate 2
 #
 # Options: --duration S, --episodes "LIST", --modes "unary batch stream", --rate R,
-# --single-rate R, --num-samples N, --group G (episodes per ActBatch call), --models DIR, --port P,
+# --single-rate R, --num-samples N, --group G (episodes per ActBatch call), --models DIR, --model NAME (the
+# bundle the traffic uses, default maze2d-umaze), --port P,
 # --out DIR (JSON reports, default target/load), --no-build.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -33,6 +34,7 @@ models=models
 port=50151
 out=target/load
 build=1
+model=maze2d-umaze
 while [[ $# -gt 0 ]]; do
   case $1 in
     --duration) duration=$2; shift 2 ;;
@@ -46,6 +48,7 @@ while [[ $# -gt 0 ]]; do
     --port) port=$2; shift 2 ;;
     --out) out=$2; shift 2 ;;
     --no-build) build=0; shift ;;
+    --model) model=$2; shift 2 ;;
     -h|--help) sed -n '2,25p' "$0"; exit 0 ;;
     *) echo "unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
@@ -53,7 +56,7 @@ done
 
 source scripts/lib/release_server.sh
 rm -f "$out"/run-*.json
-start_release_server --max-episodes 1100
+start_release_server --default-model "$model" --max-episodes 1100
 
 echo "== load: $(date -u '+%Y-%m-%d %H:%M UTC'), $(nproc) cores, load average $(cut -d' ' -f1-3 /proc/loadavg)"
 echo "   $rate steps/s per episode ($single_rate for the single-episode baseline), $num_samples latents per plan,"

@@ -13,7 +13,8 @@
 #
 # Options: --seconds S, --episodes N (per transport, default 64), --rate R (steps/s per
 # episode, default 2), --steps-per-episode N (default 10), --abandon-every K (default 4),
-# --ttl DURATION (default 5s), --num-samples N (default 16), --rss-growth-mib M, --models DIR,
+# --ttl DURATION (default 5s), --num-samples N (default 16), --rss-growth-mib M, --models DIR, --model NAME (the
+# bundle the traffic uses, default maze2d-umaze),
 # --port P, --out DIR (default target/soak), --no-build.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -30,6 +31,7 @@ models=models
 port=50161
 out=target/soak
 build=1
+model=maze2d-umaze
 while [[ $# -gt 0 ]]; do
   case $1 in
     --seconds) seconds=$2; shift 2 ;;
@@ -44,6 +46,7 @@ while [[ $# -gt 0 ]]; do
     --port) port=$2; shift 2 ;;
     --out) out=$2; shift 2 ;;
     --no-build) build=0; shift ;;
+    --model) model=$2; shift 2 ;;
     -h|--help) sed -n '2,19p' "$0"; exit 0 ;;
     *) echo "unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
@@ -51,7 +54,7 @@ done
 [[ $seconds -ge 10 && $seconds -le 3600 ]] || { echo "--seconds must be in 10..3600" >&2; exit 2; }
 
 source scripts/lib/release_server.sh
-start_release_server --episode-ttl "$ttl"
+start_release_server --default-model "$model" --episode-ttl "$ttl"
 
 echo "== soak: $(date -u '+%Y-%m-%d %H:%M UTC'), $(nproc) cores, load average $(cut -d' ' -f1-3 /proc/loadavg)"
 echo "   $seconds s, $episodes unary + $episodes streamed episodes at $rate steps/s, $steps steps each,"

@@ -27,13 +27,14 @@ RUN cargo build --release --locked -p diar-server -p diar-client \
 FROM debian:bookworm-slim AS runtime
 RUN useradd --system --uid 10001 --user-group --no-create-home --shell /usr/sbin/nologin diar
 COPY --from=builder /usr/local/bin/diar-server /usr/local/bin/diar-client /usr/local/bin/
-# The bundled model is baked in. To serve others, mount a model directory over it (read-only):
+# The bundled models are baked in (maze2d-umaze is the default). To serve others, mount a model directory over it (read-only):
 #   docker run -v /srv/diar-models:/models:ro ...   (one sub-directory per bundle)
 COPY --chown=root:root models/ /models/
 # Containers must listen beyond loopback (the server's default is 127.0.0.1).
 ENV DIAR_ADDR=0.0.0.0:50051 \
     DIAR_METRICS_ADDR=0.0.0.0:9464 \
     DIAR_MODELS=/models \
+    DIAR_DEFAULT_MODEL=maze2d-umaze \
     DIAR_LOG_FORMAT=json
 USER 10001:10001
 EXPOSE 50051 9464

@@ -12,6 +12,8 @@ data:
   DIAR_ADDR: "0.0.0.0:50051"
   DIAR_METRICS_ADDR: "0.0.0.0:9464"
   DIAR_MODELS: /models
+  # The model an empty `model` field selects (the image bakes in all three mazes).
+  DIAR_DEFAULT_MODEL: maze2d-umaze
   DIAR_MAX_EPISODES: "1024"
   DIAR_EPISODE_TTL: 10m
   DIAR_MAX_QUEUE: "1024"

@@ -77,7 +77,8 @@ pub struct Config {
     #[arg(long, env = "DIAR_MODELS", value_name = "DIR")]
     pub models: Option<PathBuf>,
 
-    /// Model that an empty `model` field selects. Default: the first model by name.
+    /// Model that an empty `model` field selects. Default: the first model by name (so name it
+    /// when the directory holds several bundles).
     #[arg(long, env = "DIAR_DEFAULT_MODEL", value_name = "NAME")]
     pub default_model: Option<String>,
 
