@@ -18,7 +18,8 @@
   lie from the segment's own encoder latent against other segments' latents, their spread against
   the encoder's, the chosen latent's Q, and what happens when the chosen skill is executed in
   PointMaze for H steps: the distance to the state decoder's prediction ŝ_{t+H} (does the plan do
-  what it promised?) and the distance moved.
+  what it promised?), the distance moved, and the progress toward the evaluation goal in maze
+  cells (shortest path, 4-neighbour moves).
 * ``value-map``: V(x, y, vx = vy = 0) on a grid over the maze, drawn as a heat-map PNG with the
   walls and the evaluation goal; reports whether V rises toward the goal.
 """
@@ -119,6 +120,15 @@ def sampler_check(server: str, model: str, bundle_dir: str, dataset: str, sample
     a_seq = np.stack([act[t : t + h] for t in starts]).astype(np.float64)
     z_enc, z_std = b.encode(s_seq, a_seq)
     env = make_pointmaze(get_maze(maze), seed=seed)
+    spec = get_maze(maze)
+    hgt, wid = spec.grid.shape
+    goal = spec.eval_goal_xy()
+    geo = _cell_distances(spec.grid, (int(hgt / 2 - goal[1]), int(goal[0] + wid / 2)))
+
+    def cells_to_goal(xy):
+        r = int(np.clip(hgt / 2 - xy[1], 0, hgt - 1))
+        c = int(np.clip(xy[0] + wid / 2, 0, wid - 1))
+        return geo[r, c]
 
     def execute(t, latent):
         set_ball_state(env, obs[t, :2], obs[t, 2:])
@@ -135,7 +145,7 @@ def sampler_check(server: str, model: str, bundle_dir: str, dataset: str, sample
             kind, steps = _parse_sampler(spec)
             opts = {"sampler": kind, "mode": "no_revaluation"}
             opts["sampler_steps" if kind == "ddim" else "extra_steps"] = steps
-            own, other, q_best, q_mean, follow, moved, norms = [], [], [], [], [], [], []
+            own, other, q_best, q_mean, follow, moved, norms, progress = [], [], [], [], [], [], [], []
             pooled = []
             for i, t in enumerate(starts):
                 r = c.plan(obs[t], model=model, num_samples=samples, seed=seed * 100_003 + i, options=opts,
@@ -152,6 +162,9 @@ def sampler_check(server: str, model: str, bundle_dir: str, dataset: str, sample
                 end = execute(t, np.array(r.best.latent, dtype=np.float64))
                 follow.append(np.linalg.norm(end - np.array(r.predicted_future_state[:2])))
                 moved.append(np.linalg.norm(end - obs[t, :2]))
+                before, after = cells_to_goal(obs[t, :2]), cells_to_goal(end)
+                if np.isfinite(before) and np.isfinite(after):
+                    progress.append(before - after)
             pooled = np.concatenate(pooled)
             rows[spec] = {
                 "mean_dist_to_own_encoder_latent": float(np.mean(own)),
@@ -163,6 +176,7 @@ def sampler_check(server: str, model: str, bundle_dir: str, dataset: str, sample
                 "executed_vs_predicted_error": float(np.mean(follow)),
                 "executed_vs_predicted_error_median": float(np.median(follow)),
                 "executed_distance_moved": float(np.mean(moved)),
+                "executed_progress_to_goal_cells": float(np.mean(progress)) if progress else None,
             }
     return {
         "maze": maze,
