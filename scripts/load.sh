@@ -10,6 +10,10 @@
 # machine that also runs the load generator can hold 1000 episodes (250 steps/s offered); the
 # single-episode baseline runs at --single-rate (default 10 steps/s) to have enough samples for
 # its p99. The paper's 500 latents per plan is a different, compute-bound regime (see benches/).
+# Episodes start at --start-rate per second (default 50: every start is a re-plan, so starting
+# 1000 at once is a burst of 1000 plans, not the steady state); the measurement begins once the
+# last episode has started and had one period (1/rate) to take its first step, plus 3 s;
+# --duration is the measured window. The server runs --workers inference threads (default 2).
 # Everything stays on 127.0.0.1 and every run is bounded by --duration.
 #
 #   scripts/load.sh                      # 20 s per run, 12 runs (about 5 minutes)
@@ -17,7 +21,7 @@
 #   scripts/load.sh --episodes "1 1000" --modes unary --rate 2
 #
 # Options: --duration S, --episodes "LIST", --modes "unary batch stream", --rate R,
-# --single-rate R, --num-samples N, --group G (episodes per ActBatch call), --models DIR, --model NAME (the
+# --single-rate R, --start-rate S, --workers N, --num-samples N, --group G (episodes per ActBatch call), --models DIR, --model NAME (the
 # bundle the traffic uses, default maze2d-umaze), --port P,
 # --out DIR (JSON reports, default target/load), --no-build.
 set -euo pipefail
@@ -28,6 +32,8 @@ episodes="1 64 256 1000"
 modes="unary batch stream"
 rate=0.25
 single_rate=10
+start_rate=50
+workers=2
 num_samples=8
 group=16
 models=models
@@ -42,6 +48,8 @@ while [[ $# -gt 0 ]]; do
     --modes) modes=$2; shift 2 ;;
     --rate) rate=$2; shift 2 ;;
     --single-rate) single_rate=$2; shift 2 ;;
+    --start-rate) start_rate=$2; shift 2 ;;
+    --workers) workers=$2; shift 2 ;;
     --num-samples) num_samples=$2; shift 2 ;;
     --group) group=$2; shift 2 ;;
     --models) models=$2; shift 2 ;;
@@ -56,11 +64,12 @@ done
 
 source scripts/lib/release_server.sh
 rm -f "$out"/run-*.json
-start_release_server --default-model "$model" --max-episodes 1100
+start_release_server --default-model "$model" --max-episodes 1100 --workers "$workers"
 
 echo "== load: $(date -u '+%Y-%m-%d %H:%M UTC'), $(nproc) cores, load average $(cut -d' ' -f1-3 /proc/loadavg)"
 echo "   $rate steps/s per episode ($single_rate for the single-episode baseline), $num_samples latents per plan,"
-echo "   $duration s per run, ActBatch groups of $group"
+echo "   $duration s measured per run after starting $start_rate episodes/s and one step period, ActBatch groups of $group,"
+echo "   $workers inference workers"
 for mode in $modes; do
   for n in $episodes; do
     flags=()
@@ -73,9 +82,11 @@ for mode in $modes; do
     conns=$(( n >= 256 ? 4 : 1 ))
     r=$rate
     [[ $n -eq 1 ]] && r=$single_rate
-    ramp=$(( n > 1 ? 2 : 0 ))
-    timeout $((duration + 90)) "$client_bin" --server "127.0.0.1:$port" bench --json \
-      --episodes "$n" --duration "$duration" --rate "$r" --ramp "$ramp" --warmup 3 \
+    ramp=$(python3 -c "print(0 if $n == 1 else max(2.0, $n / $start_rate))")
+    warmup=$(python3 -c "print(3 if $n == 1 else $ramp + 1 / $r + 3)")
+    total=$(python3 -c "print($duration + $warmup)")
+    timeout "$(python3 -c "print(int($total) + 90)")" "$client_bin" --server "127.0.0.1:$port" bench --json \
+      --episodes "$n" --duration "$total" --rate "$r" --ramp "$ramp" --warmup "$warmup" \
       --connections "$conns" --steps-per-episode 300 --num-samples "$num_samples" \
       --server-pid "$server_pid" --metrics "127.0.0.1:$metrics_port" --sample-every 1 --settle 30 \
       "${flags[@]}" >"$out/run-$mode-$n.json"
