@@ -233,6 +233,20 @@ for _ in $(seq 300); do
 done
 curl -fsS --max-time 5 "http://127.0.0.1:$metrics_port/readyz" >/dev/null || die "diar-server not ready after 60 s"
 "$client_bin" --server "127.0.0.1:$grpc_port" health --service diar.v1.PolicyService >/dev/null
+# Every bundle in models/ serves, and the default is the one the ConfigMap names.
+"$client_bin" --server "127.0.0.1:$grpc_port" models >"$tmp/models.json"
+"$py" - "$tmp/models.json" "$repo/models" deploy/k8s/configmap.yaml <<'PY'
+import json, sys
+from pathlib import Path
+import yaml
+served = json.loads(Path(sys.argv[1]).read_text())
+names = sorted(m["name"] for m in served["models"])
+bundles = sorted(p.parent.name for p in Path(sys.argv[2]).glob("*/manifest.json"))
+want = yaml.safe_load(Path(sys.argv[3]).read_text())["data"]["DIAR_DEFAULT_MODEL"]
+assert names == bundles, f"served {names}, bundled {bundles}"
+assert served["default_model"] == want, f"default model {served['default_model']!r}, the ConfigMap names {want!r}"
+print(f"   models served: {', '.join(names)}; default {want}")
+PY
 
 step "prometheus on 127.0.0.1:$prom_port (deploy job and rules, 1 s interval)"
 "$py" - "$tmp/prometheus.yml" "$metrics_port" <<'PY'
