@@ -1,0 +1,76 @@
+#!/usr/bin/env python3
+"""Markdown rows for docs/results.md from `diar-eval --out` JSON files.
+
+    .venv/bin/python scripts/results_table.py eval/*.json
+
+One row per file: model, mode, n, sampler, guidance / revaluation margin when set, seeds × episodes, the D4RL score (mean ± std over
+seeds), the first-reach score (the reference code's protocol, see `diar_sim.evaluate`), success,
+median first-reach step, held fraction, re-plans per episode and wall time. Files written before
+diar-eval reported the first-reach score are rescored from their per-episode records
+(`first_success_step`), with the same rule.
+"""
+from __future__ import annotations
+
+import json
+import statistics
+import sys
+from pathlib import Path
+
+# D4RL reference returns (d4rl/infos.py) and episode lengths of maze2d-*-v1.
+REF = {"umaze": (23.85, 161.86, 300), "medium": (13.13, 277.39, 600), "large": (6.7, 273.99, 800)}
+
+
+def norm(maze: str, ret: float) -> float:
+    lo, hi, _ = REF[maze]
+    return 100.0 * (ret - lo) / (hi - lo)
+
+
+def pstd(xs: list[float]) -> float:
+    return statistics.pstdev(xs) if len(xs) > 1 else 0.0
+
+
+def row(path: Path) -> str:
+    r = json.loads(path.read_text())
+    maze, eps = r["maze"], r["episodes"]
+    horizon = REF[maze][2]
+    seeds = sorted({e["seed"] for e in eps})
+    d4rl = [norm(maze, statistics.mean(e["return"] for e in eps if e["seed"] == s)) for s in seeds]
+    reach = []
+    for s in seeds:
+        credit = [horizon - e["first_success_step"] if e["first_success_step"] is not None else 0.0
+                  for e in eps if e["seed"] == s]
+        reach.append(norm(maze, statistics.mean(credit)))
+    arrived = [e for e in eps if e["first_success_step"] is not None]
+    held = [e["return"] / (e["steps"] - e["first_success_step"]) for e in arrived]
+    opts = r["config"].get("resolved_options") or r["config"].get("requested_options") or {}
+    sampler = opts.get("sampler", "?")
+    sampler += f"-{opts.get('sampler_steps')}" if sampler == "ddim" else f" T+{opts.get('extra_steps', 0)}"
+    extra = [f"guidance {opts['guidance_weight']}" for _ in [0] if opts.get("guidance_weight")]
+    extra += [f"margin {opts['revaluation_margin']}" for _ in [0] if opts.get("revaluation_margin")]
+    rp = r["overall"]["replans_per_episode"]
+    per_seed = len(eps) // len(seeds)
+    return (
+        f"| {r['model']['name']} | {opts.get('mode', '?')} | {opts.get('num_samples', '?')} | {sampler} | "
+        f"{', '.join(extra) or '—'} | "
+        f"{len(seeds)} × {per_seed} | {statistics.mean(d4rl):.1f} ± {pstd(d4rl):.1f} | "
+        f"{statistics.mean(reach):.1f} ± {pstd(reach):.1f} | {len(arrived) / len(eps):.2f} | "
+        f"{statistics.median(e['first_success_step'] for e in arrived) if arrived else float('nan'):.0f} | "
+        f"{statistics.mean(held) if held else float('nan'):.2f} | "
+        f"{rp['horizon']:.1f}, {rp['revaluation']:.1f} | {r['timing']['wall_s']:.0f} s |"
+    )
+
+
+def main(argv: list[str]) -> int:
+    if not argv:
+        print(__doc__)
+        return 2
+    print("| model | mode | n | sampler | options | seeds × episodes | D4RL score | first-reach score | success | "
+          "first reach (median step) | held | re-plans / episode (horizon, revaluation) | wall |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for p in argv:
+        print(row(Path(p)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
