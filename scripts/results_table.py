@@ -2,12 +2,17 @@
 """Markdown rows for docs/results.md from `diar-eval --out` JSON files.
 
     .venv/bin/python scripts/results_table.py eval/*.json
+    .venv/bin/python scripts/results_table.py --compact docs/results eval/*.json   # also keep copies
 
 One row per file: model, mode, n, sampler, guidance / revaluation margin when set, seeds × episodes, the D4RL score (mean ± std over
 seeds), the first-reach score (the reference code's protocol, see `diar_sim.evaluate`), success,
 median first-reach step, held fraction, re-plans per episode and wall time. Files written before
 diar-eval reported the first-reach score are rescored from their per-episode records
 (`first_success_step`), with the same rule.
+
+``--compact DIR`` also writes each file to DIR without the per-episode server summaries and
+latency samples (about 80 bytes per episode), which is what docs/results/ holds: enough to
+recompute every column of the table.
 """
 from __future__ import annotations
 
@@ -60,10 +65,27 @@ def row(path: Path) -> str:
     )
 
 
+EPISODE_KEYS = ("seed", "episode", "return", "first_success_step", "steps", "replans")
+
+
+def compact(path: Path, out_dir: Path) -> None:
+    r = json.loads(path.read_text())
+    keep = {k: r[k] for k in ("env", "maze", "model", "config", "d4rl", "overall", "per_seed", "timing", "versions") if k in r}
+    keep["episodes"] = [{k: e[k] for k in EPISODE_KEYS} for e in r["episodes"]]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / path.name).write_text(json.dumps(keep, separators=(",", ":")) + "\n")
+
+
 def main(argv: list[str]) -> int:
+    out_dir = None
+    if argv[:1] == ["--compact"] and len(argv) >= 2:
+        out_dir, argv = Path(argv[1]), argv[2:]
     if not argv:
         print(__doc__)
         return 2
+    if out_dir is not None:
+        for p in argv:
+            compact(Path(p), out_dir)
     print("| model | mode | n | sampler | options | seeds × episodes | D4RL score | first-reach score | success | "
           "first reach (median step) | held | re-plans / episode (horizon, revaluation) | wall |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
