@@ -43,3 +43,24 @@ def test_path_distances_and_rank_correlation():
     assert d[1, 1] == 0 and d[1, 2] == 1 and np.isinf(d[0, 0])
     assert d[3, 1] == 6  # around the U: (1,1)→(1,3)→(3,3)→(3,1)
     assert _spearman(np.array([1.0, 2.0, 3.0]), np.array([10.0, 20.0, 30.0])) == pytest.approx(1.0)
+
+
+def test_sampler_check_compares_served_samplers(dataset):
+    """The sampler check against a real server on the tiny bundle: one row per sampler, every
+    statistic finite, distances positive, progress within what H steps can cover."""
+    pytest.importorskip("grpc", reason="grpcio is not installed (pip install 'diar-sim[client]')")
+    import client_harness
+    from diar_sim.checks import sampler_check
+
+    srv = client_harness.shared_server()
+    r = sampler_check(srv.addr, "", str(client_harness.FIXTURE), str(dataset), ["ddim:4", "ddpm:1"],
+                      segments=4, samples=6, seed=0)
+    assert r["maze"] == "umaze" and r["segments"] == 4 and r["samples_per_segment"] == 6
+    assert set(r["samplers"]) == {"ddim:4", "ddpm:1"}
+    for row in r["samplers"].values():
+        assert all(v is None or np.isfinite(v) for v in row.values())
+        assert row["mean_dist_to_own_encoder_latent"] > 0 and row["mean_dist_to_other_encoder_latents"] > 0
+        assert row["q_best_mean"] >= row["q_mean"]
+        assert row["executed_progress_to_goal_cells"] is None or abs(row["executed_progress_to_goal_cells"]) <= 30
+    with pytest.raises(SystemExit):
+        sampler_check(srv.addr, "", str(client_harness.FIXTURE), str(dataset), ["euler:3"], segments=1, samples=1)
