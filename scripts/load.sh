@@ -5,10 +5,11 @@
 # with no error other than RESOURCE_EXHAUSTED shedding, and p99 at most 3x the single-episode p99
 # of the same transport. Exit status 1 when the goal is missed.
 #
-# The load is paced (--rate steps/s per episode, default 0.25: an open loop, like robots stepping
-# at a fixed control rate) with few latents per plan (--num-samples, default 8), so that a 2-core
-# machine that also runs the load generator can hold 1000 episodes (250 steps/s offered); the
-# single-episode baseline runs at --single-rate (default 10 steps/s) to have enough samples for
+# The load is paced (--rate steps/s per episode, default 0.05: an open loop, like robots stepping
+# at a fixed control rate) with few latents per plan (--num-samples, default 8). The default
+# offers 50 steps/s at 1000 episodes, about half of what a 2-core machine serves in DIAR mode
+# with random observations (~45 % of steps re-plan), so the p99 ratio measures concurrency,
+# not queueing (docs/reliability.md). The single-episode baseline runs at --single-rate (default 10 steps/s) to have enough samples for
 # its p99. The paper's 500 latents per plan is a different, compute-bound regime (see benches/).
 # Episodes start at --start-rate per second (default 50: every start is a re-plan, so starting
 # 1000 at once is a burst of 1000 plans, not the steady state); the measurement begins once the
@@ -16,21 +17,21 @@
 # --duration is the measured window. The server runs --workers inference threads (default 2).
 # Everything stays on 127.0.0.1 and every run is bounded by --duration.
 #
-#   scripts/load.sh                      # 20 s per run, 12 runs (about 5 minutes)
-#   scripts/load.sh --duration 8         # the short version
+#   scripts/load.sh                      # 30 s measured per run, 12 runs (about 14 minutes)
+#   scripts/load.sh --duration 8         # shorter
 #   scripts/load.sh --episodes "1 1000" --modes unary --rate 2
 #
 # Options: --duration S, --episodes "LIST", --modes "unary batch stream", --rate R,
-# --single-rate R, --start-rate S, --workers N, --num-samples N, --group G (episodes per ActBatch call), --models DIR, --model NAME (the
-# bundle the traffic uses, default maze2d-umaze), --port P,
-# --out DIR (JSON reports, default target/load), --no-build.
+# --single-rate R, --start-rate S, --workers N, --num-samples N, --group G (episodes per
+# ActBatch call), --models DIR, --model NAME (the bundle the traffic uses, default maze2d-umaze),
+# --port P, --out DIR (JSON reports, default target/load), --no-build.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-duration=20
+duration=30
 episodes="1 64 256 1000"
 modes="unary batch stream"
-rate=0.25
+rate=0.05
 single_rate=10
 start_rate=50
 workers=2
@@ -57,7 +58,7 @@ while [[ $# -gt 0 ]]; do
     --out) out=$2; shift 2 ;;
     --no-build) build=0; shift ;;
     --model) model=$2; shift 2 ;;
-    -h|--help) sed -n '2,25p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,28p' "$0"; exit 0 ;;
     *) echo "unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
 done
