@@ -58,7 +58,7 @@ while [[ $# -gt 0 ]]; do
     --out) out=$2; shift 2 ;;
     --no-build) build=0; shift ;;
     --model) model=$2; shift 2 ;;
-    -h|--help) sed -n '2,28p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,27p' "$0"; exit 0 ;;
     *) echo "unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
 done
