@@ -45,10 +45,11 @@ def _maze_from_attrs(f) -> str:
     raise SystemExit(f"cannot tell the maze from the dataset attribute env_id={env_id!r}")
 
 
-def skill_replay(bundle_dir: str, dataset: str, segments: int = 200, seed: int = 0) -> dict:
+def _encoded_segments(b: Bundle, dataset: str, segments: int, seed: int):
+    """``segments`` random H-step windows of the dataset, encoded: (maze, observations, actions,
+    window starts, normalised window states (S, H, obs), encoder mean and std (S, latent))."""
     import h5py
 
-    b = Bundle(bundle_dir)
     h = b.horizon
     with h5py.File(dataset, "r") as f:
         maze = _maze_from_attrs(f)
@@ -58,7 +59,14 @@ def skill_replay(bundle_dir: str, dataset: str, segments: int = 200, seed: int =
     starts = rng.integers(0, len(obs) - h - 1, size=segments)
     s_seq = np.stack([b.normalize(obs[t : t + h]) for t in starts])
     a_seq = np.stack([act[t : t + h] for t in starts]).astype(np.float64)
-    z, _ = b.encode(s_seq, a_seq)
+    z, z_std = b.encode(s_seq, a_seq)
+    return maze, obs, act, starts, s_seq, z, z_std
+
+
+def skill_replay(bundle_dir: str, dataset: str, segments: int = 200, seed: int = 0) -> dict:
+    b = Bundle(bundle_dir)
+    h = b.horizon
+    maze, obs, act, starts, s_seq, z, _ = _encoded_segments(b, dataset, segments, seed)
     pred, _ = b.predict_future(s_seq[:, 0], z)
     pred = b.denormalize(pred)
     target = obs[starts + h, :2]
@@ -104,21 +112,11 @@ def _parse_sampler(text: str) -> tuple[str, int]:
 def sampler_check(server: str, model: str, bundle_dir: str, dataset: str, samplers: list[str],
                   segments: int = 48, samples: int = 64, seed: int = 0) -> dict:
     """See the module doc (``sampler``). Returns one row of statistics per sampler."""
-    import h5py
-
     from .client import DiarClient
 
     b = Bundle(bundle_dir)
     h = b.horizon
-    with h5py.File(dataset, "r") as f:
-        maze = _maze_from_attrs(f)
-        obs = f["observations"][:]
-        act = f["actions"][:]
-    rng = np.random.default_rng(seed)
-    starts = rng.integers(0, len(obs) - h - 1, size=segments)
-    s_seq = np.stack([b.normalize(obs[t : t + h]) for t in starts])
-    a_seq = np.stack([act[t : t + h] for t in starts]).astype(np.float64)
-    z_enc, z_std = b.encode(s_seq, a_seq)
+    maze, obs, _, starts, _, z_enc, z_std = _encoded_segments(b, dataset, segments, seed)
     env = make_pointmaze(get_maze(maze), seed=seed)
     spec = get_maze(maze)
     hgt, wid = spec.grid.shape
