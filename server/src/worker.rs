@@ -228,8 +228,8 @@ fn run(rx: &Mutex<mpsc::Receiver<Queued>>, depth: &AtomicUsize, cfg: &WorkerConf
 
 /// Takes up to `max_batch` queued steps (the rest stays for other workers): blocking (with the
 /// batching delay) when the worker holds none (`pending` 0), else only those already queued
-/// (waiting up to 1 ms for one when `stalled`). `None` when the queue is closed and the worker
-/// holds nothing.
+/// (waiting up to 1 ms for one when `stalled`), and none while another worker holds the queue.
+/// `None` when the queue is closed and the worker holds nothing.
 fn take_queued(
     rx: &Mutex<mpsc::Receiver<Queued>>,
     cfg: &WorkerConfig,
@@ -237,7 +237,23 @@ fn take_queued(
     stalled: bool,
 ) -> Option<Vec<Queued>> {
     let idle = pending == 0;
-    let rx = lock(rx);
+    // Only an idle worker may wait for the receiver: the worker holding it may be blocked in
+    // `recv` on an empty queue, and a worker with steps in hand must not wait behind it (that
+    // starved multi-pass calls until some other call arrived).
+    let rx = if idle {
+        lock(rx)
+    } else {
+        match rx.try_lock() {
+            Ok(rx) => rx,
+            Err(TryLockError::Poisoned(p)) => p.into_inner(),
+            Err(TryLockError::WouldBlock) => {
+                if stalled {
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+                return Some(Vec::new());
+            }
+        }
+    };
     let mut batch = Vec::new();
     let mut rows = 0;
     if stalled && !idle {

@@ -19,7 +19,7 @@ use tonic::transport::Channel;
 
 use super::harness::{
     OBS, TestServer, act, assert_deadline_hit, cuttable_proxy, edit_manifest, heavy_options, metric_value, occupy_worker,
-    start_episode, write_tiny,
+    plain_options, start_episode, write_tiny,
 };
 
 const ACTIVE: &str = "diar_episodes_active";
@@ -310,4 +310,32 @@ async fn a_deadline_shorter_than_a_horizon_replan() {
     assert_eq!((next.step, next.plan_step, next.replanned), (31, 1, false));
     let s = c.get_episode(pb::GetEpisodeRequest { episode_id: id.clone() }).await.unwrap().into_inner();
     assert_eq!((s.steps, s.replans_by_reason.unwrap().horizon), (32, 1), "one re-plan, not two");
+}
+
+/// Regression (found by an evaluation that hung until another call arrived): with two workers,
+/// the idle one waits on the queue; the one holding a call that needs several passes must not
+/// wait behind it. Three fresh episodes in one ActBatch are three START re-plans, and a budget
+/// of one plan row per pass makes them three passes.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_multi_pass_call_finishes_while_another_worker_idles() {
+    let server = TestServer::start(|c| {
+        c.workers = 2;
+        c.max_plan_rows = 1;
+    })
+    .await;
+    let mut c = server.policy().await;
+    for round in 0..3u64 {
+        let mut requests = Vec::new();
+        for seed in 0..3 {
+            let id = start_episode(&mut c, 10 * round + seed, plain_options()).await;
+            requests.push(pb::ActRequest { episode_id: id, observation: OBS.to_vec(), step: Some(0) });
+        }
+        let r = tokio::time::timeout(Duration::from_secs(20), c.act_batch(pb::ActBatchRequest { requests }))
+            .await
+            .expect("the call is answered without another call arriving")
+            .unwrap()
+            .into_inner();
+        assert_eq!(r.responses.len(), 3);
+        assert!(r.responses.iter().all(|a| a.replanned));
+    }
 }
