@@ -6,7 +6,7 @@ use diar_server::pb;
 use tonic::Code;
 
 use super::harness::{
-    OBS, TestServer, act, assert_deadline_hit, assert_status, heavy_options, occupy_worker, start_episode,
+    OBS, TestServer, act, assert_deadline_hit, assert_status, heavy_options, occupy_worker, spawn_acts, start_episode,
 };
 
 fn act_req(id: &str, obs: &[f32]) -> pb::ActRequest {
@@ -127,13 +127,7 @@ async fn full_queue_is_resource_exhausted() {
         ids.push(start_episode(&mut c, seed, Default::default()).await);
     }
     let heavy = occupy_worker(&server).await;
-    let calls: Vec<_> = ids
-        .iter()
-        .map(|id| {
-            let (mut c, id) = (c.clone(), id.clone());
-            tokio::spawn(async move { act(&mut c, &id, &OBS).await })
-        })
-        .collect();
+    let calls = spawn_acts(&c, &ids);
     let (mut ok, mut exhausted) = (0, 0);
     for h in calls {
         match h.await.unwrap() {

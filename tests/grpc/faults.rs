@@ -19,7 +19,7 @@ use tonic::transport::Channel;
 
 use super::harness::{
     OBS, TestServer, act, assert_deadline_hit, cuttable_proxy, edit_manifest, heavy_options, metric_value, occupy_worker,
-    plain_options, start_episode, write_tiny,
+    plain_options, spawn_acts, start_episode, write_tiny,
 };
 
 const ACTIVE: &str = "diar_episodes_active";
@@ -254,13 +254,7 @@ async fn a_full_queue_sheds_and_recovers() {
     }
     // The worker is busy with a slow re-plan; 24 steps arrive at once.
     let busy = occupy_worker(&server).await;
-    let calls: Vec<_> = ids
-        .iter()
-        .map(|id| {
-            let (mut c, id) = (c.clone(), id.clone());
-            tokio::spawn(async move { act(&mut c, &id, &OBS).await })
-        })
-        .collect();
+    let calls = spawn_acts(&c, &ids);
     let mut shed = 0u32;
     for h in calls {
         match h.await.unwrap() {

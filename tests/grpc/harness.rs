@@ -229,6 +229,19 @@ pub async fn act(
     c.act(pb::ActRequest { episode_id: id.into(), observation: obs.to_vec(), step: None }).await.map(|r| r.into_inner())
 }
 
+/// One concurrent `act` (observation [`OBS`]) per episode, each on a clone of `c`.
+pub fn spawn_acts(
+    c: &PolicyServiceClient<Channel>,
+    ids: &[String],
+) -> Vec<JoinHandle<Result<pb::ActResponse, tonic::Status>>> {
+    ids.iter()
+        .map(|id| {
+            let (mut c, id) = (c.clone(), id.clone());
+            tokio::spawn(async move { act(&mut c, &id, &OBS).await })
+        })
+        .collect()
+}
+
 /// Asserts an error's code and that its message starts with `prefix`.
 #[track_caller]
 pub fn assert_status<T: std::fmt::Debug>(r: Result<T, tonic::Status>, code: tonic::Code, prefix: &str) {

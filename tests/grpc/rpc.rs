@@ -6,7 +6,7 @@ use diar_server::pb;
 use diar_server::pb::ReplanReason;
 use tokio_stream::StreamExt;
 
-use super::harness::{OBS, TestServer, act, plain_options, start_episode};
+use super::harness::{OBS, TestServer, act, plain_options, spawn_acts, start_episode};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn list_and_get_model() {
@@ -163,16 +163,10 @@ async fn concurrent_acts_are_coalesced() {
     for seed in 0..8 {
         ids.push(start_episode(&mut c, seed, Default::default()).await);
     }
-    let calls: Vec<_> = ids
-        .iter()
-        .map(|id| {
-            let (mut c, id) = (c.clone(), id.clone());
-            tokio::spawn(async move { act(&mut c, &id, &OBS).await.unwrap() })
-        })
-        .collect();
+    let calls = spawn_acts(&c, &ids);
     let mut largest = 0;
     for h in calls {
-        largest = largest.max(h.await.unwrap().batch_size);
+        largest = largest.max(h.await.unwrap().unwrap().batch_size);
     }
     assert!(largest > 1, "8 concurrent Act calls were never coalesced (largest batch {largest})");
 }
