@@ -117,16 +117,12 @@ def sampler_check(server: str, model: str, bundle_dir: str, dataset: str, sample
     b = Bundle(bundle_dir)
     h = b.horizon
     maze, obs, _, starts, _, z_enc, z_std = _encoded_segments(b, dataset, segments, seed)
-    env = make_pointmaze(get_maze(maze), seed=seed)
-    spec = get_maze(maze)
-    hgt, wid = spec.grid.shape
-    goal = spec.eval_goal_xy()
-    geo = _cell_distances(spec.grid, (int(hgt / 2 - goal[1]), int(goal[0] + wid / 2)))
+    maze_spec = get_maze(maze)
+    env = make_pointmaze(maze_spec, seed=seed)
+    geo = _goal_path_distances(maze_spec)
 
     def cells_to_goal(xy):
-        r = int(np.clip(hgt / 2 - xy[1], 0, hgt - 1))
-        c = int(np.clip(xy[0] + wid / 2, 0, wid - 1))
-        return geo[r, c]
+        return geo[_cell_of(maze_spec.grid, xy[0], xy[1])]
 
     def execute(t, latent):
         set_ball_state(env, obs[t, :2], obs[t, 2:])
@@ -205,6 +201,20 @@ def _cell_distances(grid: np.ndarray, goal_cell: tuple[int, int]) -> np.ndarray:
     return dist
 
 
+def _cell_of(grid: np.ndarray, x, y) -> tuple:
+    """The (row, column) of the grid cell holding world point(s) (x, y), clipped to the grid."""
+    hgt, wid = grid.shape
+    row = np.clip((hgt / 2 - np.asarray(y)).astype(int), 0, hgt - 1)
+    col = np.clip((np.asarray(x) + wid / 2).astype(int), 0, wid - 1)
+    return row, col
+
+
+def _goal_path_distances(spec) -> np.ndarray:
+    """Shortest-path distance in cells from every free cell to the evaluation goal's cell."""
+    goal = spec.eval_goal_xy()
+    return _cell_distances(spec.grid, tuple(int(i) for i in _cell_of(spec.grid, goal[0], goal[1])))
+
+
 def _spearman(a: np.ndarray, b: np.ndarray) -> float:
     ra = np.argsort(np.argsort(a)).astype(float)
     rb = np.argsort(np.argsort(b + 1e-9 * np.arange(len(b)))).astype(float)
@@ -226,14 +236,13 @@ def value_map(bundle_dir: str, maze: str, out: str, resolution: int = 24) -> dic
     xx, yy = np.meshgrid(xs, ys)
     states = np.stack([xx, yy, np.zeros_like(xx), np.zeros_like(xx)], axis=-1).reshape(-1, 4)
     v = b.value(b.normalize(states)).reshape(xx.shape)
-    col = np.clip(((xx + wid / 2)).astype(int), 0, wid - 1)
-    row = np.clip(((hgt / 2 - yy)).astype(int), 0, hgt - 1)
+    row, col = _cell_of(grid, xx, yy)
     free = grid[row, col] == 0
     goal = spec.eval_goal_xy()
     vm = np.where(free, v, np.nan)
     # Does V rise toward the goal? Rank correlation, over free cells, of the cell's mean V with
     # minus its shortest-path distance (in cells) to the goal cell.
-    geo = _cell_distances(grid, (int(hgt / 2 - goal[1]), int(goal[0] + wid / 2)))
+    geo = _goal_path_distances(spec)
     cells = [(r, c) for r in range(hgt) for c in range(wid) if grid[r, c] == 0 and np.isfinite(geo[r, c])]
     cell_v = [np.nanmean(np.where((row == r) & (col == c), vm, np.nan)) for r, c in cells]
     corr = _spearman(np.array(cell_v), -np.array([geo[r, c] for r, c in cells]))
