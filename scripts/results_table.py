@@ -21,13 +21,8 @@ import statistics
 import sys
 from pathlib import Path
 
-# D4RL reference returns (d4rl/infos.py) and episode lengths of maze2d-*-v1.
-REF = {"umaze": (23.85, 161.86, 300), "medium": (13.13, 277.39, 600), "large": (6.7, 273.99, 800)}
-
-
-def norm(maze: str, ret: float) -> float:
-    lo, hi, _ = REF[maze]
-    return 100.0 * (ret - lo) / (hi - lo)
+from diar_sim.envs import normalized_score as norm  # D4RL's normalisation, as diar-eval applies it
+from diar_sim.mazes import get_maze
 
 
 def pstd(xs: list[float]) -> float:
@@ -37,7 +32,7 @@ def pstd(xs: list[float]) -> float:
 def row(path: Path) -> str:
     r = json.loads(path.read_text())
     maze, eps = r["maze"], r["episodes"]
-    horizon = REF[maze][2]
+    horizon = get_maze(maze).horizon
     seeds = sorted({e["seed"] for e in eps})
     d4rl = [norm(maze, statistics.mean(e["return"] for e in eps if e["seed"] == s)) for s in seeds]
     reach = []
