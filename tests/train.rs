@@ -174,6 +174,45 @@ fn every_stage_learns_on_tiny_data_and_the_bundle_serves() {
 }
 
 #[test]
+fn the_ldcq_target_learns_records_itself_and_resumes_from_its_sampled_table() {
+    use diar::train::config::QTarget;
+    let data = tiny_dataset();
+    let mut cfg = tiny_config();
+    cfg.qv.q_target = QTarget::MaxQ;
+    // PER's β anneals over `qv.steps`: hold it fixed so that a shorter first run is a prefix.
+    cfg.qv.per_beta_end = cfg.qv.per_beta_start;
+    let straight = tempfile::tempdir().unwrap();
+    diar::train::train(&cfg, &data, "tiny", straight.path(), Stages::All, false, &mut Silent).unwrap();
+    let (first, last) = first_last(&straight.path().join("metrics/qv.jsonl"), "loss_q");
+    assert!(last < first, "loss_q did not fall ({first} -> {last})");
+    let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(straight.path().join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["qv"]["q_target"], "max_q");
+    let buffer = summary["qv"]["buffer_segments"].as_u64().unwrap() as usize;
+    let table = load_tensors(&straight.path().join("checkpoints/qv/next-latents-0000.safetensors")).unwrap();
+    assert_eq!(table["latents"].dims(), [buffer, cfg.qv.num_latents, cfg.models.q.latent_dim]);
+
+    // Stop half-way, resume: the same weights, and the table is read back, not sampled again.
+    let split = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(split.path().join("weights")).unwrap();
+    for net in ["skill", "denoiser"] {
+        let f = format!("weights/{net}.safetensors");
+        std::fs::copy(straight.path().join(&f), split.path().join(&f)).unwrap();
+    }
+    let mut half = cfg.clone();
+    half.qv.steps = cfg.qv.checkpoint_every;
+    diar::train::train(&half, &data, "tiny", split.path(), Stages::Qv, false, &mut Silent).unwrap();
+    let part = split.path().join("checkpoints/qv/next-latents-0000.safetensors");
+    let written = std::fs::metadata(&part).unwrap().modified().unwrap();
+    diar::train::train(&cfg, &data, "tiny", split.path(), Stages::Qv, true, &mut Silent).unwrap();
+    assert_eq!(std::fs::metadata(&part).unwrap().modified().unwrap(), written, "the table was sampled again");
+    let a = load_tensors(&straight.path().join("weights/q.safetensors")).unwrap();
+    let b = load_tensors(&split.path().join("weights/q.safetensors")).unwrap();
+    for (k, t) in &a {
+        assert!(values(t) == values(&b[k]), "{k} differs after the resume");
+    }
+}
+
+#[test]
 fn resumed_training_is_identical_to_an_uninterrupted_run() {
     let data = tiny_dataset();
     let mut cfg = tiny_config();

@@ -185,6 +185,18 @@ pub enum ValueStates {
     Next,
 }
 
+/// What Q's Bellman target bootstraps from at s_{t+H}.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum QTarget {
+    /// `V(s_{t+H})`, V fitted by expectile regression on Q (DIAR, Eq. 8).
+    #[default]
+    Value,
+    /// `max_k min(Q̄1, Q̄2)(s_{t+H}, z'_k)` over `num_latents` latents drawn from μψ at s_{t+H}
+    /// (LDCQ's batch-constrained target). V is still fitted, but Q never reads it.
+    MaxQ,
+}
+
 /// Stage 3: Q and V (Algorithm 1, Eq. 7–9).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -199,6 +211,8 @@ pub struct QvStage {
     pub gamma: f64,
     /// γ per segment or γ^H.
     pub discount: SegmentDiscount,
+    /// Q's bootstrap: V (DIAR) or the max over diffusion samples (the LDCQ baseline).
+    pub q_target: QTarget,
     /// Target-network update: θ̄ ← ρ·θ̄ + (1 − ρ)·θ.
     pub polyak: f64,
     /// Expectile τ of the V loss.
@@ -209,7 +223,7 @@ pub struct QvStage {
     pub per_beta_start: f64,
     /// PER β at the end.
     pub per_beta_end: f64,
-    /// Latents per state for the V target (paper: 500).
+    /// Latents per state for the V target and for `q_target = max_q` (paper: 500).
     pub num_latents: usize,
     /// Sampler drawing those latents (paper: DDPM with 5 extra steps).
     pub sampler: SamplerConfig,
@@ -241,6 +255,7 @@ impl Default for QvStage {
             adam: AdamConfig { lr: 5e-4, clip_grad_norm: 1.0, ..Default::default() },
             gamma: 0.995,
             discount: SegmentDiscount::PerStep,
+            q_target: QTarget::Value,
             polyak: 0.995,
             expectile: 0.9,
             per_alpha: 0.7,

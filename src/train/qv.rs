@@ -5,7 +5,10 @@
 //! * **V** (Eq. 7): for a batch of states with `num_latents` latents sampled from μψ at those
 //!   states, `L_V = mean L_τ²(min(Q̄1, Q̄2)(s, z̃) − V(s))` with the target twins Q̄;
 //! * **Q** (Eq. 8): for a prioritised batch, `y = R + γ_seg·(1 − done)·V(s_{t+H})` and
-//!   `L_Q = mean w_IS·[(Q1 − y)² + (Q2 − y)²]`; new priorities are the mean |TD error|;
+//!   `L_Q = mean w_IS·[(Q1 − y)² + (Q2 − y)²]`; new priorities are the mean |TD error|.
+//!   With `q_target = max_q` (the LDCQ baseline) the bootstrap is instead
+//!   `max_k min(Q̄1, Q̄2)(s_{t+H}, z'_k)` over `num_latents` latents sampled from μψ at every
+//!   buffer segment's own s_{t+H}, drawn once before training like the pool below;
 //! * Polyak: θ̄ ← ρ·θ̄ + (1 − ρ)·θ.
 //!
 //! Held out: every `buffer_stride`-th segment of the run's validation split (up to
@@ -16,7 +19,9 @@
 //! Sampling hundreds of latents per state with a 500-step DDPM at every step is far too slow on
 //! any machine, so the latents for V come from a pool: `pool_states` states, each with
 //! `num_latents` latents drawn once with the configured sampler from the frozen μψ (the
-//! denoiser does not change in this stage). Its cost is measured and reported.
+//! denoiser does not change in this stage). Its cost is measured and reported. The `max_q`
+//! table (`num_latents` latents for each of the buffer's s_{t+H}) is sampled the same way, in
+//! parts of [`TABLE_PART`] states that a resumed run does not sample again.
 
 use std::collections::HashMap;
 
@@ -27,7 +32,7 @@ use rand::seq::index::sample;
 
 use super::adam::Adam;
 use super::batch::{DataSplit, take_rows as take};
-use super::config::{QvSelect, SegmentDiscount, ValueStates};
+use super::config::{QTarget, QvSelect, QvStage, SegmentDiscount, ValueStates};
 use super::diffusion::encode;
 use super::losses::expectile;
 use super::per::PrioritizedReplay;
@@ -41,6 +46,9 @@ use crate::nn::init::{reseed_varmap, varmap_tensors};
 
 const STAGE: &str = "qv";
 
+/// States per saved part of the `max_q` next-state latent table.
+pub const TABLE_PART: usize = 16_384;
+
 /// The offline replay buffer, in network (normalised) units.
 struct Buffer {
     s0: Vec<f32>,
@@ -49,13 +57,23 @@ struct Buffer {
     next: Vec<f32>,
     done: Vec<f32>,
     len: usize,
+    /// `q_target = max_q` only: `k` latents sampled at each row's s_{t+H}, (len·k·latent).
+    next_latents: Option<(usize, Vec<f32>)>,
 }
 
 impl Buffer {
     /// Encodes segments `ids` (posterior means) and gathers their returns, s_{t+H} and done flags.
     fn build(skill: &SkillModel, seg: &SegmentIndex<'_>, stats: &Statistics, ids: &[usize], progress: &mut dyn Progress) -> Result<Self> {
         let enc = encode(skill, seg, stats, ids, progress)?;
-        let mut buf = Buffer { s0: enc.states, z: enc.latents, returns: Vec::new(), next: Vec::new(), done: Vec::new(), len: ids.len() };
+        let mut buf = Buffer {
+            s0: enc.states,
+            z: enc.latents,
+            returns: Vec::new(),
+            next: Vec::new(),
+            done: Vec::new(),
+            len: ids.len(),
+            next_latents: None,
+        };
         for chunk in ids.chunks(4096) {
             let mut b = seg.gather(chunk)?;
             stats.normalize_observations(&mut b.next_state);
@@ -67,17 +85,31 @@ impl Buffer {
     }
 }
 
-/// Mean over `buf` of the twin heads' mean |Q_i(s, z) − (R + γ_seg·(1 − done)·V(s_{t+H}))|, in
-/// chunks of 4096 rows (no gradients are taken).
-fn mean_td(q: &TwinQ, v: &ValueNet, buf: &Buffer, obs: usize, latent: usize, discount: f64, dev: &Device) -> Result<f64> {
+/// The bootstrap value at s_{t+H} of buffer rows `ids`, shape (n,): `V(s_{t+H})`, or with a
+/// next-latent table the max over its latents of `min(Q̄1, Q̄2)(s_{t+H}, z')`.
+fn bootstrap(v: &ValueNet, target_q: &TwinQ, buf: &Buffer, ids: &[usize], obs: usize, latent: usize, dev: &Device) -> Result<Tensor> {
+    let next = take(&buf.next, obs, ids, dev)?;
+    Ok(match &buf.next_latents {
+        None => v.forward(&next)?,
+        Some((k, table)) => {
+            let z = take(table, k * latent, ids, dev)?.reshape((ids.len(), *k, latent))?;
+            target_q.min_q_grouped(&next, &z)?.max(1)?
+        }
+    })
+}
+
+/// Mean over `buf` of the twin heads' mean |Q_i(s, z) − (R + γ_seg·(1 − done)·bootstrap)|, in
+/// chunks of 1024 rows (no gradients are taken).
+#[allow(clippy::too_many_arguments)]
+fn mean_td(q: &TwinQ, v: &ValueNet, target_q: &TwinQ, buf: &Buffer, obs: usize, latent: usize, discount: f64, dev: &Device) -> Result<f64> {
     let mut sum = 0.0f64;
     let ids: Vec<usize> = (0..buf.len).collect();
-    for chunk in ids.chunks(4096) {
+    for chunk in ids.chunks(1024) {
         let s = take(&buf.s0, obs, chunk, dev)?;
         let z = take(&buf.z, latent, chunk, dev)?;
         let r = take(&buf.returns, 1, chunk, dev)?.squeeze(1)?;
         let d = take(&buf.done, 1, chunk, dev)?.squeeze(1)?;
-        let v_next = v.forward(&take(&buf.next, obs, chunk, dev)?)?;
+        let v_next = bootstrap(v, target_q, buf, chunk, obs, latent, dev)?;
         let y = (r + ((d.affine(-1.0, 1.0)? * v_next)? * discount)?)?;
         let (q1, q2) = q.forward(&s, &z)?;
         let td = (((&q1 - &y)?.abs()? + (&q2 - &y)?.abs()?)? * 0.5)?;
@@ -153,15 +185,8 @@ pub fn train(
             ValueStates::Next => &buf.next,
         };
         let states: Vec<f32> = chosen.iter().flat_map(|&i| source[i * obs..(i + 1) * obs].iter().copied()).collect();
-        let mut latents = Vec::with_capacity(p * c.num_latents * latent);
         progress.message(&format!("sampling {} latents for each of {p} pool states ({:?})", c.num_latents, c.sampler));
-        for (k, chunk) in states.chunks(64 * obs).enumerate() {
-            let n_states = chunk.len() / obs;
-            let st = Tensor::from_vec(chunk.to_vec(), (n_states, obs), &dev)?;
-            let mut noise: Vec<SeededNoise> = (0..n_states).map(|i| SeededNoise::new(cfg.seed ^ ((k * 64 + i) as u64) << 1)).collect();
-            let z = sample_latents(&den, &schedule, &c.sampler, &st, c.num_latents, 0.0, &mut noise)?;
-            latents.extend(z.flatten_all()?.to_vec1::<f32>()?);
-        }
+        let latents = sample_states(&den, &schedule, c, &states, obs, cfg.seed, 0)?;
         let mut t = HashMap::new();
         t.insert("states".to_string(), Tensor::from_vec(states.clone(), (p, obs), &dev)?);
         t.insert("latents".to_string(), Tensor::from_vec(latents.clone(), (p, c.num_latents, latent), &dev)?);
@@ -170,6 +195,17 @@ pub fn train(
     };
     let pool_len = pool_states.len() / obs;
     progress.message(&format!("latent pool ready: {pool_len} states in {pool_seconds:.1} s"));
+
+    // LDCQ's target: latents at every buffer row's own s_{t+H}.
+    let (mut buf, mut val) = (buf, val);
+    let t2 = std::time::Instant::now();
+    if c.q_target == QTarget::MaxQ {
+        for (b, name, base) in [(&mut buf, "next-latents", cfg.seed ^ 0x6e78_7400), (&mut val, "next-latents-val", cfg.seed ^ 0x6e78_7401)] {
+            let table = next_latent_table(&den, &schedule, c, &b.next, obs, latent, base, &ckpt, name, progress)?;
+            b.next_latents = Some((c.num_latents, table));
+        }
+    }
+    let table_seconds = t2.elapsed().as_secs_f64();
 
     // Networks.
     let q_vm = VarMap::new();
@@ -227,7 +263,7 @@ pub fn train(
         let z = take(&buf.z, latent, &idx, &dev)?;
         let r = take(&buf.returns, 1, &idx, &dev)?.squeeze(1)?;
         let d = take(&buf.done, 1, &idx, &dev)?.squeeze(1)?;
-        let v_next = v.forward(&take(&buf.next, obs, &idx, &dev)?)?.detach();
+        let v_next = bootstrap(&v, &target_q, &buf, &idx, obs, latent, &dev)?.detach();
         let y = (r + ((d.affine(-1.0, 1.0)? * v_next)? * discount)?)?;
         let w = Tensor::from_vec(w, c.batch, &dev)?;
         let (q1, q2) = q.forward(&s, &z)?;
@@ -260,7 +296,7 @@ pub fn train(
         ];
         let evaluate = val.len > 0 && (state.step % c.eval_every.max(1) == 0 || state.step == c.steps);
         if evaluate {
-            let val_td = mean_td(&q, &v, &val, obs, latent, discount, &dev)?;
+            let val_td = mean_td(&q, &v, &target_q, &val, obs, latent, discount, &dev)?;
             metrics.push(("val_td", val_td));
             last_val_td = Some(val_td);
             if c.select == QvSelect::BestValTd && state.best_val.is_none_or(|b| val_td < b) {
@@ -310,6 +346,8 @@ pub fn train(
             "pool_sampler": c.sampler,
             "pool_seconds": pool_seconds,
             "segment_discount": discount,
+            "q_target": c.q_target,
+            "next_latent_table_seconds": (c.q_target == QTarget::MaxQ).then_some(table_seconds),
             "value_states": c.value_states,
             "final_td_abs_ema": ema_td,
             "final_v_mean_ema": ema_v,
@@ -321,4 +359,121 @@ pub fn train(
             "seconds": started.elapsed().as_secs_f64(),
         }),
     })
+}
+
+/// `c.num_latents` latents from the frozen μψ for each state of `states` (n·obs, normalised),
+/// 64 states per call, state `i` with its own noise stream seeded `base ^ ((first + i) << 1)`;
+/// returns (n·num_latents·latent_dim) values.
+fn sample_states(den: &Denoiser, schedule: &Schedule, c: &QvStage, states: &[f32], obs: usize, base: u64, first: usize) -> Result<Vec<f32>> {
+    let dev = Device::Cpu;
+    let mut latents = Vec::new();
+    for (k, chunk) in states.chunks(64 * obs).enumerate() {
+        let n_states = chunk.len() / obs;
+        let st = Tensor::from_vec(chunk.to_vec(), (n_states, obs), &dev)?;
+        let mut noise: Vec<SeededNoise> = (0..n_states).map(|i| SeededNoise::new(base ^ ((first + k * 64 + i) as u64) << 1)).collect();
+        let z = sample_latents(den, schedule, &c.sampler, &st, c.num_latents, 0.0, &mut noise)?;
+        latents.extend(z.flatten_all()?.to_vec1::<f32>()?);
+    }
+    Ok(latents)
+}
+
+/// The `max_q` table for `next` (n·obs): `num_latents` latents per state, sampled in parts of
+/// [`TABLE_PART`] states saved as `ckpt/NAME-PART.safetensors`; a part already on disk with the
+/// right shape is read back instead of sampled again, so a stopped run loses at most one part.
+#[allow(clippy::too_many_arguments)]
+fn next_latent_table(
+    den: &Denoiser,
+    schedule: &Schedule,
+    c: &QvStage,
+    next: &[f32],
+    obs: usize,
+    latent: usize,
+    base: u64,
+    ckpt: &std::path::Path,
+    name: &str,
+    progress: &mut dyn Progress,
+) -> Result<Vec<f32>> {
+    let n = next.len() / obs;
+    let mut table = Vec::with_capacity(n * c.num_latents * latent);
+    let t0 = std::time::Instant::now();
+    for part in 0..n.div_ceil(TABLE_PART) {
+        let (lo, hi) = (part * TABLE_PART, ((part + 1) * TABLE_PART).min(n));
+        let path = ckpt.join(format!("{name}-{part:04}.safetensors"));
+        let shape = [hi - lo, c.num_latents, latent];
+        let saved = path.exists().then(|| load_tensors(&path)).transpose()?.and_then(|t| t.get("latents").cloned()).filter(|t| t.dims() == shape);
+        let z = match saved {
+            Some(t) => t.flatten_all()?.to_vec1::<f32>()?,
+            None => {
+                // Row i of the whole table keeps the noise stream it would have unsplit.
+                let z = sample_states(den, schedule, c, &next[lo * obs..hi * obs], obs, base, lo)?;
+                let t = HashMap::from([("latents".to_string(), Tensor::from_vec(z.clone(), (hi - lo, c.num_latents, latent), &Device::Cpu)?)]);
+                save_tensors(&path, &t)?;
+                z
+            }
+        };
+        table.extend(z);
+        progress.message(&format!("{name}: {hi}/{n} states x {} latents ({:.0} s)", c.num_latents, t0.elapsed().as_secs_f64()));
+    }
+    Ok(table)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::models::{QConfig, ValueConfig};
+
+    fn nets() -> (TwinQ, ValueNet) {
+        let (qm, vm) = (VarMap::new(), VarMap::new());
+        let qc = QConfig { state_embed: 16, latent_embed: 8, hidden: vec![16], ..Default::default() };
+        let vc = ValueConfig { state_embed: 16, hidden: vec![16], ..Default::default() };
+        let q = TwinQ::new(&qc, VarBuilder::from_varmap(&qm, DType::F32, &Device::Cpu)).unwrap();
+        let v = ValueNet::new(&vc, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).unwrap();
+        reseed_varmap(&qm, |vb| TwinQ::new(&qc, vb), 7).unwrap();
+        (q, v)
+    }
+
+    fn buffer(n: usize, k: Option<usize>) -> Buffer {
+        let wave = |len: usize, f: f32| (0..len).map(|i| (i as f32 * f).sin()).collect::<Vec<f32>>();
+        Buffer {
+            s0: wave(n * 4, 0.3),
+            z: wave(n * 16, 0.7),
+            returns: vec![0.0; n],
+            next: wave(n * 4, 1.1),
+            done: vec![0.0; n],
+            len: n,
+            next_latents: k.map(|k| (k, wave(n * k * 16, 0.9))),
+        }
+    }
+
+    #[test]
+    fn the_ldcq_bootstrap_is_the_best_latents_clipped_twin_value() {
+        let (q, v) = nets();
+        let (n, k) = (5, 3);
+        let buf = buffer(n, Some(k));
+        let ids = [4, 0, 2];
+        let got = bootstrap(&v, &q, &buf, &ids, 4, 16, &Device::Cpu).unwrap().to_vec1::<f32>().unwrap();
+        let (_, table) = buf.next_latents.as_ref().unwrap();
+        for (row, &i) in ids.iter().enumerate() {
+            // One latent at a time: min over the twins, then max over the k latents.
+            let s = Tensor::from_vec(buf.next[i * 4..(i + 1) * 4].to_vec(), (1, 4), &Device::Cpu).unwrap();
+            let best = (0..k)
+                .map(|j| {
+                    let o = (i * k + j) * 16;
+                    let z = Tensor::from_vec(table[o..o + 16].to_vec(), (1, 16), &Device::Cpu).unwrap();
+                    let (a, b) = q.forward(&s, &z).unwrap();
+                    a.to_vec1::<f32>().unwrap()[0].min(b.to_vec1::<f32>().unwrap()[0])
+                })
+                .fold(f32::NEG_INFINITY, f32::max);
+            assert!((got[row] - best).abs() < 1e-5, "row {row}: {} vs {best}", got[row]);
+        }
+    }
+
+    #[test]
+    fn without_a_table_the_bootstrap_is_v_of_the_next_state() {
+        let (q, v) = nets();
+        let buf = buffer(4, None);
+        let got = bootstrap(&v, &q, &buf, &[1, 3], 4, 16, &Device::Cpu).unwrap().to_vec1::<f32>().unwrap();
+        let next = take(&buf.next, 4, &[1, 3], &Device::Cpu).unwrap();
+        assert_eq!(got, v.forward(&next).unwrap().to_vec1::<f32>().unwrap());
+    }
 }
