@@ -8,7 +8,9 @@
 
 Protocol (D4RL's, as ``diar_sim.envs`` implements it): ``--episodes`` full-length episodes
 (300 / 600 / 800 steps; ``--max-steps`` shortens them, for tests only) per seed, for seeds
-``--first-seed`` .. ``--first-seed + --seeds - 1``. An episode's return is the summed sparse
+``--first-seed`` .. ``--first-seed + --seeds - 1``; ``--first-episode E`` runs episodes E ..
+E + --episodes - 1 of each seed instead of 0 .. --episodes - 1, so one evaluation can be split
+into shards that ``scripts/results_table.py --merge`` joins. An episode's return is the summed sparse
 reward; its score is D4RL's normalisation ``100 (R - min) / (max - min)``. A seed's score is
 that of its mean return; the overall score is the mean over seeds ± the standard deviation over
 seeds (ddof 0). "Success" means the ball was within 0.5 of the goal at least once.
@@ -147,7 +149,7 @@ class Evaluator:
         if args.plot:
             for s in range(args.first_seed, args.first_seed + args.seeds):
                 for e in range(min(args.plot_episodes, args.episodes)):
-                    self.plot_keys.add((s, e))
+                    self.plot_keys.add((s, args.first_episode + e))
         self.latencies: list[float] = []  # client-observed seconds per call
         self.replan_latencies: list[float] = []  # calls where a step re-planned
         self.plain_latencies: list[float] = []
@@ -252,11 +254,12 @@ class Evaluator:
             ts = time.perf_counter()
             seed_eps: list[Episode] = []
             if a.vector > 1:
-                for start in range(0, a.episodes, k):
-                    chunk = list(range(start, min(start + k, a.episodes)))
+                end = a.first_episode + a.episodes
+                for start in range(a.first_episode, end, k):
+                    chunk = list(range(start, min(start + k, end)))
                     seed_eps += self._run_vector(envs, seed, chunk)
             else:
-                for e in range(a.episodes):
+                for e in range(a.first_episode, a.first_episode + a.episodes):
                     seed_eps.append(self._run_single(envs[0], seed, e))
             episodes += seed_eps
             rets = [ep.ret for ep in seed_eps]
@@ -309,7 +312,8 @@ class Evaluator:
             "model": {"name": info.name, "version": info.version, "random_weights": info.random_weights,
                       "dataset": info.dataset, "manifest_sha256": info.manifest_sha256, "horizon": info.horizon},
             "config": {
-                "episodes": a.episodes, "seeds": list(range(a.first_seed, a.first_seed + a.seeds)),
+                "episodes": a.episodes, "first_episode": a.first_episode,
+                "seeds": list(range(a.first_seed, a.first_seed + a.seeds)),
                 "max_steps": self.horizon, "full_length": self.horizon == self.spec.horizon,
                 "vector": a.vector, "transport": "act_batch" if a.vector > 1 else a.transport,
                 "requested_options": _summary_dict(self.options), "resolved_options": self.resolved_options,
@@ -449,6 +453,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=100, help="episodes per seed (default 100)")
     p.add_argument("--seeds", type=int, default=5, help="number of seeds (default 5)")
     p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--first-episode", type=int, default=0,
+                   help="run episodes first-episode .. first-episode + episodes - 1 of each seed (a shard)")
     p.add_argument("--model", default="", help="model name (default: the server's default model)")
     p.add_argument("--mode", choices=["diar", "no_revaluation", "ldcq"], default=None,
                    help="planner mode (default: the model's)")
@@ -479,6 +485,8 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     if args.episodes < 1 or args.seeds < 1 or args.vector < 1:
         raise SystemExit("--episodes, --seeds and --vector must be >= 1")
+    if args.first_seed < 0 or args.first_episode < 0:
+        raise SystemExit("--first-seed and --first-episode must be >= 0")
     if args.vector > 1 and args.transport != "unary":
         raise SystemExit("--vector K uses ActBatch; --transport applies without --vector only")
     if args.max_steps is not None and args.max_steps < 1:
