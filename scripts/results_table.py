@@ -3,6 +3,7 @@
 
     .venv/bin/python scripts/results_table.py eval/*.json
     .venv/bin/python scripts/results_table.py --compact docs/results eval/*.json   # also keep copies
+    .venv/bin/python scripts/results_table.py --merge docs/results/x.json shard*.json   # join shards
 
 One row per file: model, mode, n, sampler, guidance / revaluation margin when set, seeds × episodes, the D4RL score (mean ± std over
 seeds), the first-reach score (the reference code's protocol, see `diar_sim.evaluate`), success,
@@ -13,6 +14,10 @@ diar-eval reported the first-reach score are rescored from their per-episode rec
 ``--compact DIR`` also writes each file to DIR without the per-episode server summaries and
 latency samples (about 80 bytes per episode), which is what docs/results/ holds: enough to
 recompute every column of the table.
+
+``--merge OUT`` joins the given files, shards of one evaluation (``diar-eval --first-seed`` /
+``--first-episode``), into OUT in the compact form (``diar_sim.evaluate.merge_results`` checks
+that they are shards of the same thing) and prints its row.
 """
 from __future__ import annotations
 
@@ -22,6 +27,7 @@ import sys
 from pathlib import Path
 
 from diar_sim.envs import normalized_score as norm  # D4RL's normalisation, as diar-eval applies it
+from diar_sim.evaluate import merge_results
 from diar_sim.mazes import get_maze
 
 
@@ -63,24 +69,33 @@ def row(path: Path) -> str:
 EPISODE_KEYS = ("seed", "episode", "return", "first_success_step", "steps", "replans")
 
 
-def compact(path: Path, out_dir: Path) -> None:
-    r = json.loads(path.read_text())
-    keep = {k: r[k] for k in ("env", "maze", "model", "config", "d4rl", "overall", "per_seed", "timing", "versions") if k in r}
+def write_compact(r: dict, out: Path) -> None:
+    keys = ("env", "maze", "model", "config", "d4rl", "overall", "per_seed", "timing", "versions", "merged_from")
+    keep = {k: r[k] for k in keys if k in r}
     keep["episodes"] = [{k: e[k] for k in EPISODE_KEYS} for e in r["episodes"]]
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / path.name).write_text(json.dumps(keep, separators=(",", ":")) + "\n")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(keep, separators=(",", ":")) + "\n")
 
 
 def main(argv: list[str]) -> int:
-    out_dir = None
+    out_dir = merged = None
     if argv[:1] == ["--compact"] and len(argv) >= 2:
         out_dir, argv = Path(argv[1]), argv[2:]
+    elif argv[:1] == ["--merge"] and len(argv) >= 2:
+        merged, argv = Path(argv[1]), argv[2:]
     if not argv:
         print(__doc__)
         return 2
     if out_dir is not None:
         for p in argv:
-            compact(Path(p), out_dir)
+            write_compact(json.loads(Path(p).read_text()), out_dir / Path(p).name)
+    if merged is not None:
+        try:
+            write_compact(merge_results([json.loads(Path(p).read_text()) for p in argv]), merged)
+        except ValueError as e:
+            print(f"results_table.py: cannot merge: {e}", file=sys.stderr)
+            return 1
+        argv = [str(merged)]
     print("| model | mode | n | sampler | options | seeds × episodes | D4RL score | first-reach score | success | "
           "first reach (median step) | held | re-plans / episode (horizon, revaluation) | wall |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")

@@ -95,6 +95,31 @@ def test_vector_and_stream_modes_agree_and_plot(tmp_path):
             assert f.read(8) == b"\x89PNG\r\n\x1a\n"
 
 
+def test_shards_merge_into_the_unsplit_evaluation(tmp_path):
+    common = ["--seeds", "2", "--max-steps", "30", "--mode", "no_revaluation", "--num-samples", "8", "--vector", "2"]
+    whole, _ = _eval(tmp_path, "whole", "--episodes", "3", *common)
+    head, _ = _eval(tmp_path, "head", "--episodes", "1", *common)
+    tail, stdout = _eval(tmp_path, "tail", "--episodes", "2", "--first-episode", "1", *common)
+    assert [(e["seed"], e["episode"]) for e in tail["episodes"]] == [(0, 1), (0, 2), (1, 1), (1, 2)]
+    assert tail["config"]["first_episode"] == 1
+    merged = evaluate.merge_results([tail, head])
+    assert merged["overall"] == whole["overall"] and merged["per_seed"] == whole["per_seed"]
+    same = lambda r: [{k: v for k, v in e.items() if k not in ("episode_id", "server_summary")} for e in r["episodes"]]  # noqa: E731
+    assert same(merged) == same(whole)
+    assert merged["config"]["episodes"] == 3 and merged["config"]["first_episode"] == 0
+    assert merged["latency_ms"] is None and len(merged["merged_from"]) == 2
+    assert "merged from 2 shards" in evaluate.format_report(merged)
+    with pytest.raises(ValueError, match="more than one shard"):
+        evaluate.merge_results([whole, head])
+    other = json.loads(json.dumps(head))
+    other["config"]["resolved_options"]["num_samples"] = 9
+    with pytest.raises(ValueError, match="options"):
+        evaluate.merge_results([tail, other])
+    one_seed = dict(head, episodes=[e for e in head["episodes"] if e["seed"] == 0])
+    with pytest.raises(ValueError, match="episode counts"):
+        evaluate.merge_results([tail, one_seed])
+
+
 def test_unreachable_server_fails_cleanly(tmp_path):
     port = client_harness._free_port()
     p = subprocess.run([sys.executable, "-m", "diar_sim.evaluate", "--server", f"127.0.0.1:{port}", "--env",

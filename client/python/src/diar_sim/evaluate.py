@@ -282,29 +282,9 @@ class Evaluator:
 
     # -- reporting --
     def results(self, info, episodes: list[Episode], wall: float) -> dict:
-        from .envs import normalized_score
-
         a = self.args
-        per_seed = []
-        for seed in range(a.first_seed, a.first_seed + a.seeds):
-            eps = [e for e in episodes if e.seed == seed]
-            rets = np.array([e.ret for e in eps])
-            per_seed.append({
-                "seed": seed,
-                "episodes": len(eps),
-                "normalized_score": normalized_score(self.maze, float(rets.mean())),
-                "first_reach_score": normalized_score(self.maze, float(np.mean([e.first_reach_return(e.steps) for e in eps]))),
-                "return_mean": float(rets.mean()),
-                "return_std": float(rets.std()),
-                "success_rate": float(np.mean([e.first_success_step is not None for e in eps])),
-                "replans_per_episode": {r: float(np.mean([e.replans.get(r, 0) for e in eps])) for r in REASONS},
-            })
-        rets = np.array([e.ret for e in episodes])
-        seed_scores = np.array([s["normalized_score"] for s in per_seed])
-        reach_scores = np.array([s["first_reach_score"] for s in per_seed])
-        reached = [e for e in episodes if e.first_success_step is not None]
-        ep_scores = np.array([normalized_score(self.maze, r) for r in rets])
-        total_steps = int(sum(e.steps for e in episodes))
+        records = [e.to_json(self.maze) for e in episodes]
+        per_seed, overall = summarize(self.maze, records)
         return {
             "env": self.spec.d4rl_env_id,
             "maze": self.maze,
@@ -320,21 +300,7 @@ class Evaluator:
                 "seeding": "numpy SeedSequence([seed, episode]) -> (env reset seed, server episode seed)",
             },
             "d4rl": {"ref_min_score": self.spec.ref_min_score, "ref_max_score": self.spec.ref_max_score},
-            "overall": {
-                "normalized_score_mean": float(seed_scores.mean()),
-                "normalized_score_std_over_seeds": float(seed_scores.std()),
-                "normalized_score_std_over_episodes": float(ep_scores.std()),
-                "first_reach_score_mean": float(reach_scores.mean()),
-                "first_reach_score_std_over_seeds": float(reach_scores.std()),
-                "first_reach_step_median": float(np.median([e.first_success_step for e in reached])) if reached else None,
-                "held_fraction_mean": float(np.mean([e.held_fraction() for e in reached])) if reached else None,
-                "return_mean": float(rets.mean()),
-                "return_std": float(rets.std()),
-                "success_rate": float(np.mean([e.first_success_step is not None for e in episodes])),
-                "replans_per_episode": {r: float(np.mean([e.replans.get(r, 0) for e in episodes])) for r in REASONS},
-                "episodes": len(episodes),
-                "steps": total_steps,
-            },
+            "overall": overall,
             "per_seed": per_seed,
             "latency_ms": {
                 "unit": "client-observed milliseconds per " + ("ActBatch call" if a.vector > 1 else "step call"),
@@ -343,8 +309,8 @@ class Evaluator:
                 "plain_calls": percentiles(self.plain_latencies, 1e3),
                 "server_time_per_step": percentiles(self.server_us, 1e-3),
             },
-            "timing": {"wall_s": wall, "env_steps_per_s": total_steps / wall if wall > 0 else None},
-            "episodes": [e.to_json(self.maze) for e in episodes],
+            "timing": {"wall_s": wall, "env_steps_per_s": overall["steps"] / wall if wall > 0 else None},
+            "episodes": records,
             "versions": _versions(),
         }
 
@@ -368,6 +334,81 @@ class Evaluator:
 _REASON = {0: "none", 1: "start", 2: "horizon", 3: "revaluation"}
 
 
+def summarize(maze: str, episodes: list[dict]) -> tuple[list[dict], dict]:
+    """Per-seed rows and the overall block of a result from its per-episode records (the
+    ``episodes`` list of a result, or its compacted form: ``seed``, ``return``,
+    ``first_success_step``, ``steps`` and ``replans`` are all it reads)."""
+    from .envs import normalized_score
+
+    horizon_credit = lambda e: float(e["steps"] - e["first_success_step"]) if e["first_success_step"] is not None else 0.0  # noqa: E731
+    per_seed = []
+    for seed in sorted({e["seed"] for e in episodes}):
+        eps = [e for e in episodes if e["seed"] == seed]
+        rets = np.array([e["return"] for e in eps])
+        per_seed.append({
+            "seed": seed,
+            "episodes": len(eps),
+            "normalized_score": normalized_score(maze, float(rets.mean())),
+            "first_reach_score": normalized_score(maze, float(np.mean([horizon_credit(e) for e in eps]))),
+            "return_mean": float(rets.mean()),
+            "return_std": float(rets.std()),
+            "success_rate": float(np.mean([e["first_success_step"] is not None for e in eps])),
+            "replans_per_episode": {r: float(np.mean([e["replans"].get(r, 0) for e in eps])) for r in REASONS},
+        })
+    rets = np.array([e["return"] for e in episodes])
+    seed_scores = np.array([s["normalized_score"] for s in per_seed])
+    reach_scores = np.array([s["first_reach_score"] for s in per_seed])
+    reached = [e for e in episodes if e["first_success_step"] is not None]
+    held = [e["return"] / (e["steps"] - e["first_success_step"]) for e in reached]
+    overall = {
+        "normalized_score_mean": float(seed_scores.mean()),
+        "normalized_score_std_over_seeds": float(seed_scores.std()),
+        "normalized_score_std_over_episodes": float(np.std([normalized_score(maze, r) for r in rets])),
+        "first_reach_score_mean": float(reach_scores.mean()),
+        "first_reach_score_std_over_seeds": float(reach_scores.std()),
+        "first_reach_step_median": float(np.median([e["first_success_step"] for e in reached])) if reached else None,
+        "held_fraction_mean": float(np.mean(held)) if reached else None,
+        "return_mean": float(rets.mean()),
+        "return_std": float(rets.std()),
+        "success_rate": len(reached) / len(episodes),
+        "replans_per_episode": {r: float(np.mean([e["replans"].get(r, 0) for e in episodes])) for r in REASONS},
+        "episodes": len(episodes),
+        "steps": int(sum(e["steps"] for e in episodes)),
+    }
+    return per_seed, overall
+
+
+def merge_results(parts: list[dict]) -> dict:
+    """One result from shards of the same evaluation (``--first-seed`` / ``--first-episode``
+    splits): same env, model manifest and resolved options, no episode twice, and the same number
+    of episodes for every seed. Scores are recomputed from the joined episodes; latencies, which
+    cannot be joined from percentiles, are dropped; wall time is the shards' sum."""
+    if not parts:
+        raise ValueError("nothing to merge")
+    first = parts[0]
+    for key, get in (("env", lambda r: r["env"]), ("model manifest", lambda r: r["model"]["manifest_sha256"]),
+                     ("options", lambda r: r["config"].get("resolved_options")),
+                     ("episode length", lambda r: r["config"]["max_steps"])):
+        if any(get(r) != get(first) for r in parts[1:]):
+            raise ValueError(f"shards differ in {key}")
+    episodes = [e for r in parts for e in r["episodes"]]
+    keys = [(e["seed"], e["episode"]) for e in episodes]
+    if len(set(keys)) != len(keys):
+        raise ValueError("an episode appears in more than one shard")
+    episodes.sort(key=lambda e: (e["seed"], e["episode"]))
+    per_seed, overall = summarize(first["maze"], episodes)
+    counts = {s["episodes"] for s in per_seed}
+    if len(counts) != 1:
+        raise ValueError(f"seeds have different episode counts: { {s['seed']: s['episodes'] for s in per_seed} }")
+    config = dict(first["config"], episodes=counts.pop(), first_episode=min(e["episode"] for e in episodes),
+                  seeds=[s["seed"] for s in per_seed])
+    wall = sum(r["timing"]["wall_s"] for r in parts)
+    return dict(first, config=config, overall=overall, per_seed=per_seed, episodes=episodes, latency_ms=None,
+                timing={"wall_s": wall, "env_steps_per_s": overall["steps"] / wall if wall > 0 else None},
+                merged_from=[{"seeds": r["config"]["seeds"], "first_episode": r["config"].get("first_episode", 0),
+                              "episodes": r["config"]["episodes"]} for r in parts])
+
+
 def _versions() -> dict:
     import importlib.metadata as md
 
@@ -381,7 +422,7 @@ def _versions() -> dict:
 
 
 def format_report(res: dict) -> str:
-    o, lat = res["overall"], res["latency_ms"]
+    o, lat = res["overall"], res.get("latency_ms") or {}
     m = res["model"]
     cfg = res["config"]
     opts = cfg.get("resolved_options") or {}
@@ -417,15 +458,16 @@ def format_report(res: dict) -> str:
         f"replans per episode: start {r['start']:.2f}, horizon {r['horizon']:.2f}, revaluation {r['revaluation']:.2f}",
     ]
     for key, label in (("all", "all calls"), ("replan_calls", "re-planning calls"), ("plain_calls", "other calls")):
-        p = lat[key]
+        p = lat.get(key, {})
         if p.get("count"):
             lines.append(f"latency ({label}, client ms, n={p['count']}): p50 {p['p50']:.3f}  p90 {p['p90']:.3f}  "
                          f"p99 {p['p99']:.3f}  max {p['max']:.3f}")
-    p = lat["server_time_per_step"]
+    p = lat.get("server_time_per_step", {})
     if p.get("count"):
         lines.append(f"server time per step (ms): p50 {p['p50']:.3f}  p99 {p['p99']:.3f}  max {p['max']:.3f}")
     t = res["timing"]
-    lines.append(f"wall {t['wall_s']:.1f} s, {t['env_steps_per_s']:.0f} env steps/s ({lat['unit']})")
+    lines.append(f"wall {t['wall_s']:.1f} s, {t['env_steps_per_s']:.0f} env steps/s"
+                 + (f" ({lat['unit']})" if lat else f" (merged from {len(res.get('merged_from', []))} shards)"))
     return "\n".join(lines)
 
 
