@@ -234,9 +234,11 @@ impl Pacer {
         Self { period, next: Instant::now() + phase }
     }
 
-    async fn tick(&mut self) {
+    /// Waits for the next slot, or for `until` (the run's end) if that comes first, so a paced
+    /// task does not sleep a whole period past the end of the run.
+    async fn tick(&mut self, until: Instant) {
         let Some(p) = self.period else { return };
-        tokio::time::sleep_until(self.next.into()).await;
+        tokio::time::sleep_until(self.next.min(until).into()).await;
         self.next += p;
         let now = Instant::now();
         if self.next < now {
@@ -283,7 +285,7 @@ async fn unary_task(client: DiarClient, run: Arc<Run>, task: u64, tasks: u64) ->
         let mut step = 0u64;
         let mut obs = observation(&mut rng, run.dim);
         while step < run.cfg.steps_per_episode {
-            pace.tick().await;
+            pace.tick(run.until).await;
             if !run.take() {
                 break;
             }
@@ -336,7 +338,7 @@ async fn stream_task(client: DiarClient, run: Arc<Run>, task: u64, tasks: u64) -
         k += 1;
         t.episodes_started += 1;
         while s.step() < run.cfg.steps_per_episode {
-            pace.tick().await;
+            pace.tick(run.until).await;
             if !run.take() {
                 break;
             }
@@ -390,7 +392,7 @@ async fn batch_task(client: DiarClient, run: Arc<Run>, group: u64, groups: u64, 
         let mut obs: Vec<Vec<f32>> = (0..b.len()).map(|_| observation(&mut rng, run.dim)).collect();
         let mut step = 0;
         while step < run.cfg.steps_per_episode {
-            pace.tick().await;
+            pace.tick(run.until).await;
             if !run.take() {
                 break;
             }
@@ -502,7 +504,9 @@ fn report(
     end_metrics: Value,
 ) -> Value {
     let (cfg, shape) = (&run.cfg, &run.shape);
-    let measured_s = (load_s - shape.warmup.as_secs_f64()).max(1e-9);
+    // The measured window ends with the run (calls still in flight then are counted; tasks that
+    // take longer to wind down do not stretch it).
+    let measured_s = (load_s.min(cfg.duration.as_secs_f64()) - shape.warmup.as_secs_f64()).max(1e-9);
     let errors: u64 = total.errors.values().sum();
     json!({
         "target": run.target,

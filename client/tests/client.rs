@@ -207,6 +207,36 @@ async fn bearer_token() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_paced_bench_ends_with_its_duration_and_reports_the_offered_rate() {
+    use diar_client::bench::{BenchConfig, BenchMode, LoadShape, Probes, bench_with};
+
+    let srv = TestServer::start(|_| {}).await;
+    let c = srv.client(quick());
+    // 1 step/s per episode: each of 4 episodes steps at a random phase in the first second and
+    // then every second, so 2.5 s hold 8-12 steps. A task asleep until its next slot must not
+    // stretch the run (or the window the rate is computed over) by up to a period.
+    let cfg = BenchConfig {
+        model: String::new(),
+        options: pb::EpisodeOptions::default(),
+        episodes: 4,
+        duration: Duration::from_millis(2500),
+        steps_per_episode: 100,
+        max_calls: 1000,
+        mode: BenchMode::Unary,
+        seed: 3,
+    };
+    let shape = LoadShape { rate: Some(1.0), ..Default::default() };
+    let r = bench_with(&c, cfg, shape, Probes::default()).await.unwrap();
+    assert_eq!(r["errors"], 0, "{r}");
+    assert!(r["wall_s"].as_f64().unwrap() < 2.9, "{r}");
+    let steps = r["steps"].as_u64().unwrap();
+    assert!((8..=12).contains(&steps), "{r}");
+    let rate = r["steps_per_s"].as_f64().unwrap();
+    assert!((rate - steps as f64 / 2.5).abs() < 0.2, "{r}");
+    srv.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bench_and_replay_library_calls() {
     use diar_client::bench::{BenchConfig, BenchMode, bench};
     use diar_client::dataset::Dataset;
