@@ -3,7 +3,9 @@
 # concurrent episodes for each transport (unary Act, ActBatch, StreamEpisode). Prints a table
 # (throughput, p50/p99/max, errors by code, server RSS) and checks the goal: 1000 episodes held
 # with no error other than RESOURCE_EXHAUSTED shedding, and p99 at most 3x the single-episode p99
-# of the same transport. Exit status 1 when the goal is missed.
+# of the same transport. Exit status 1 when the goal is missed. For ActBatch the baseline is one
+# caller with one group (--group episodes in one call per step), the same call shape as under load:
+# an ActBatch call's latency is that of its slowest episode, and a group of 16 carries ~7 re-plans.
 #
 # The load is paced (--rate steps/s per episode, default 0.05: an open loop, like robots stepping
 # at a fixed control rate) with few latents per plan (--num-samples, default 8). The default
@@ -83,6 +85,8 @@ for mode in $modes; do
     conns=$(( n >= 256 ? 4 : 1 ))
     r=$rate
     [[ $n -eq 1 ]] && r=$single_rate
+    # The baseline of ActBatch is one caller with one full group.
+    [[ $mode == batch && $n -eq 1 ]] && n=$group
     ramp=$(python3 -c "print(0 if $n == 1 else max(2.0, $n / $start_rate))")
     warmup=$(python3 -c "print(3 if $n == 1 else $ramp + 1 / $r + 3)")
     total=$(python3 -c "print($duration + $warmup)")
@@ -105,6 +109,9 @@ runs.sort(key=lambda r: (order.get(r["mode"], 9), r["episodes_at_once"]))
 print()
 print("| transport | episodes | steps/s | calls/s | p50 ms | p99 ms | max ms | errors by code | server RSS max MiB | active after |")
 print("|---|---|---|---|---|---|---|---|---|---|")
+# The baseline of each transport: one episode, or for ActBatch one caller with one group.
+is_base = lambda r: r["episodes_at_once"] == 1 or (r["mode"] == "batch" and r["group"] == r["episodes_at_once"])  # noqa: E731
+single_n = {r["mode"]: r["episodes_at_once"] for r in runs if is_base(r)}
 single = {}
 ok = True
 for r in runs:
@@ -114,10 +121,12 @@ for r in runs:
     end = (r.get("metrics_end") or {}).get("episodes_active")
     rss_s = f"{rss / 1024:.0f}" if rss else "-"
     errs_s = ", ".join(f"{k} {v}" for k, v in errs.items()) or "0"
-    print(f"| {r['mode']} | {r['episodes_at_once']} | {r['steps_per_s']:.0f} | {r['calls_per_s']:.0f} | "
+    base = is_base(r)
+    shape = f"{r['episodes_at_once']}" + (" (1 call)" if base and r["mode"] == "batch" else "")
+    print(f"| {r['mode']} | {shape} | {r['steps_per_s']:.0f} | {r['calls_per_s']:.0f} | "
           f"{lat.get('p50_ms', 0):.2f} | {lat.get('p99_ms', 0):.2f} | {lat.get('max_ms', 0):.2f} | "
           f"{errs_s} | {rss_s} | {'-' if end is None else f'{end:.0f}'} |")
-    if r["episodes_at_once"] == 1:
+    if base:
         single[r["mode"]] = lat.get("p99_ms")
 print()
 for r in runs:
@@ -129,7 +138,7 @@ for r in runs:
     ratio = p99 / base if p99 and base else None
     held = not bad and (ratio is None or ratio <= 3.0) and r["steps"] > 0
     ok &= held
-    ratio_s = f"{ratio:.2f}x the single-episode p99" if ratio else "no single-episode baseline"
+    ratio_s = f"{ratio:.2f}x the p99 of {single_n[mode]} episode(s) in one call" if ratio else "no baseline"
     print(f"goal {mode} x {n}: {'held' if held else 'MISSED'} (errors other than shedding: {bad or 0}; p99 {ratio_s})")
 sys.exit(0 if ok else 1)
 EOF
