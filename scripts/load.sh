@@ -6,6 +6,8 @@
 # of the same transport. Exit status 1 when the goal is missed. For ActBatch the baseline is one
 # caller with one group (--group episodes in one call per step), the same call shape as under load:
 # an ActBatch call's latency is that of its slowest episode, and a group of 16 carries ~7 re-plans.
+# It runs at --batch-single-rate calls/s (default 2: 32 steps/s, well below saturation; at the
+# 10 calls/s of the other baselines one group alone offers 160 steps/s and queues).
 #
 # The load is paced (--rate steps/s per episode, default 0.05: an open loop, like robots stepping
 # at a fixed control rate) with few latents per plan (--num-samples, default 8). The default
@@ -24,9 +26,9 @@
 #   scripts/load.sh --episodes "1 1000" --modes unary --rate 2
 #
 # Options: --duration S, --episodes "LIST", --modes "unary batch stream", --rate R,
-# --single-rate R, --start-rate S, --workers N, --num-samples N, --group G (episodes per
-# ActBatch call), --models DIR, --model NAME (the bundle the traffic uses, default maze2d-umaze),
-# --port P, --out DIR (JSON reports, default target/load), --no-build.
+# --single-rate R, --batch-single-rate R, --start-rate S, --workers N, --num-samples N,
+# --group G (episodes per ActBatch call), --models DIR, --model NAME (the bundle the traffic
+# uses, default maze2d-umaze), --port P, --out DIR (JSON reports, default target/load), --no-build.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -35,6 +37,7 @@ episodes="1 64 256 1000"
 modes="unary batch stream"
 rate=0.05
 single_rate=10
+batch_single_rate=2
 start_rate=50
 workers=2
 num_samples=8
@@ -51,6 +54,7 @@ while [[ $# -gt 0 ]]; do
     --modes) modes=$2; shift 2 ;;
     --rate) rate=$2; shift 2 ;;
     --single-rate) single_rate=$2; shift 2 ;;
+    --batch-single-rate) batch_single_rate=$2; shift 2 ;;
     --start-rate) start_rate=$2; shift 2 ;;
     --workers) workers=$2; shift 2 ;;
     --num-samples) num_samples=$2; shift 2 ;;
@@ -60,7 +64,7 @@ while [[ $# -gt 0 ]]; do
     --out) out=$2; shift 2 ;;
     --no-build) build=0; shift ;;
     --model) model=$2; shift 2 ;;
-    -h|--help) sed -n '2,27p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,31p' "$0"; exit 0 ;;
     *) echo "unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -70,7 +74,7 @@ rm -f "$out"/run-*.json
 start_release_server --default-model "$model" --max-episodes 1100 --workers "$workers"
 
 echo "== load: $(date -u '+%Y-%m-%d %H:%M UTC'), $(nproc) cores, load average $(cut -d' ' -f1-3 /proc/loadavg)"
-echo "   $rate steps/s per episode ($single_rate for the single-episode baseline), $num_samples latents per plan,"
+echo "   $rate steps/s per episode ($single_rate for the single-episode baseline, $batch_single_rate calls/s for one ActBatch group), $num_samples latents per plan,"
 echo "   $duration s measured per run after starting $start_rate episodes/s and one step period, ActBatch groups of $group,"
 echo "   $workers inference workers"
 for mode in $modes; do
@@ -86,7 +90,7 @@ for mode in $modes; do
     r=$rate
     [[ $n -eq 1 ]] && r=$single_rate
     # The baseline of ActBatch is one caller with one full group.
-    [[ $mode == batch && $n -eq 1 ]] && n=$group
+    [[ $mode == batch && $n -eq 1 ]] && { n=$group; r=$batch_single_rate; }
     ramp=$(python3 -c "print(0 if $n == 1 else max(2.0, $n / $start_rate))")
     warmup=$(python3 -c "print(3 if $n == 1 else $ramp + 1 / $r + 3)")
     total=$(python3 -c "print($duration + $warmup)")
