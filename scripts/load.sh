@@ -19,7 +19,10 @@
 # 1000 at once is a burst of 1000 plans, not the steady state); the measurement begins once the
 # last episode has started and had one period (1/rate) to take its first step, plus 3 s;
 # --duration is the measured window. The server runs --workers inference threads (default 2).
-# Everything stays on 127.0.0.1 and every run is bounded by --duration.
+# Everything stays on 127.0.0.1 and every run is bounded by --duration. --repeat K runs the whole
+# set K times, interleaved (so a noisy minute does not land on one shape only); each table row is
+# then the run with the median p99 of its shape, the goal compares medians, and the p99 of every
+# repeat is printed beside it.
 #
 #   scripts/load.sh                      # 30 s measured per run, 12 runs (about 14 minutes)
 #   scripts/load.sh --duration 8         # shorter
@@ -28,7 +31,8 @@
 # Options: --duration S, --episodes "LIST", --modes "unary batch stream", --rate R,
 # --single-rate R, --batch-single-rate R, --start-rate S, --workers N, --num-samples N,
 # --group G (episodes per ActBatch call), --models DIR, --model NAME (the bundle the traffic
-# uses, default maze2d-umaze), --port P, --out DIR (JSON reports, default target/load), --no-build.
+# uses, default maze2d-umaze), --repeat K, --port P, --out DIR (JSON reports, default
+# target/load), --no-build.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -47,6 +51,7 @@ port=50151
 out=target/load
 build=1
 model=maze2d-umaze
+repeat=1
 while [[ $# -gt 0 ]]; do
   case $1 in
     --duration) duration=$2; shift 2 ;;
@@ -64,7 +69,8 @@ while [[ $# -gt 0 ]]; do
     --out) out=$2; shift 2 ;;
     --no-build) build=0; shift ;;
     --model) model=$2; shift 2 ;;
-    -h|--help) sed -n '2,31p' "$0"; exit 0 ;;
+    --repeat) repeat=$2; shift 2 ;;
+    -h|--help) sed -n '2,36p' "$0"; exit 0 ;;
     *) echo "unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -77,6 +83,7 @@ echo "== load: $(date -u '+%Y-%m-%d %H:%M UTC'), $(nproc) cores, load average $(
 echo "   $rate steps/s per episode ($single_rate for the single-episode baseline, $batch_single_rate calls/s for one ActBatch group), $num_samples latents per plan,"
 echo "   $duration s measured per run after starting $start_rate episodes/s and one step period, ActBatch groups of $group,"
 echo "   $workers inference workers"
+for k in $(seq 1 "$repeat"); do
 for mode in $modes; do
   for n in $episodes; do
     flags=()
@@ -98,21 +105,32 @@ for mode in $modes; do
       --episodes "$n" --duration "$total" --rate "$r" --ramp "$ramp" --warmup "$warmup" \
       --connections "$conns" --steps-per-episode 300 --num-samples "$num_samples" \
       --server-pid "$server_pid" --metrics "127.0.0.1:$metrics_port" --sample-every 1 --settle 30 \
-      "${flags[@]}" >"$out/run-$mode-$n.json"
-    echo "   $mode x $n done"
+      "${flags[@]}" >"$out/run-$mode-$n-$k.json"
+    echo "   $mode x $n done ($k of $repeat)"
   done
+done
 done
 
 python3 - "$out" <<'EOF'
 import glob, json, os, sys
 
 out = sys.argv[1]
-runs = [json.load(open(p)) for p in glob.glob(os.path.join(out, "run-*.json"))]
+p99 = lambda r: (r["latency"] or {}).get("p99_ms") or 0.0  # noqa: E731
+shapes = {}
+for p in glob.glob(os.path.join(out, "run-*.json")):
+    r = json.load(open(p))
+    shapes.setdefault((r["mode"], r["episodes_at_once"]), []).append(r)
+# One row per shape: the run with the median p99 (the lower middle one for an even count).
+runs, repeats = [], {}
+for key, rs in shapes.items():
+    rs.sort(key=p99)
+    runs.append(rs[(len(rs) - 1) // 2])
+    repeats[key] = [p99(r) for r in rs]
 order = {"unary": 0, "batch": 1, "stream": 2}
 runs.sort(key=lambda r: (order.get(r["mode"], 9), r["episodes_at_once"]))
 print()
-print("| transport | episodes | steps/s | calls/s | p50 ms | p99 ms | max ms | errors by code | server RSS max MiB | active after |")
-print("|---|---|---|---|---|---|---|---|---|---|")
+print("| transport | episodes | steps/s | calls/s | p50 ms | p99 ms | max ms | errors by code | server RSS max MiB | active after | p99 of each repeat |")
+print("|---|---|---|---|---|---|---|---|---|---|---|")
 # The baseline of each transport: one episode, or for ActBatch one caller with one group.
 is_base = lambda r: r["episodes_at_once"] == 1 or (r["mode"] == "batch" and r["group"] == r["episodes_at_once"])  # noqa: E731
 single_n = {r["mode"]: r["episodes_at_once"] for r in runs if is_base(r)}
@@ -129,7 +147,8 @@ for r in runs:
     shape = f"{r['episodes_at_once']}" + (" (1 call)" if base and r["mode"] == "batch" else "")
     print(f"| {r['mode']} | {shape} | {r['steps_per_s']:.0f} | {r['calls_per_s']:.0f} | "
           f"{lat.get('p50_ms', 0):.2f} | {lat.get('p99_ms', 0):.2f} | {lat.get('max_ms', 0):.2f} | "
-          f"{errs_s} | {rss_s} | {'-' if end is None else f'{end:.0f}'} |")
+          f"{errs_s} | {rss_s} | {'-' if end is None else f'{end:.0f}'} | "
+          f"{', '.join(f'{x:.1f}' for x in repeats[(r['mode'], r['episodes_at_once'])])} |")
     if base:
         single[r["mode"]] = lat.get("p99_ms")
 print()
@@ -137,9 +156,13 @@ for r in runs:
     if r["episodes_at_once"] != max(x["episodes_at_once"] for x in runs if x["mode"] == r["mode"]):
         continue
     n, mode = r["episodes_at_once"], r["mode"]
-    bad = {k: v for k, v in (r["errors_by_code"] or {}).items() if k != "RESOURCE_EXHAUSTED"}
-    p99, base = r["latency"]["p99_ms"] if r["latency"] else None, single.get(mode)
-    ratio = p99 / base if p99 and base else None
+    bad = {}  # over every repeat of the shape, not only the median one
+    for x in shapes[(mode, n)]:
+        for k, v in (x["errors_by_code"] or {}).items():
+            if k != "RESOURCE_EXHAUSTED":
+                bad[k] = bad.get(k, 0) + v
+    p99_ms, base = p99(r) or None, single.get(mode)
+    ratio = p99_ms / base if p99_ms and base else None
     held = not bad and (ratio is None or ratio <= 3.0) and r["steps"] > 0
     ok &= held
     ratio_s = f"{ratio:.2f}x the p99 of {single_n[mode]} episode(s) in one call" if ratio else "no baseline"
