@@ -7,9 +7,9 @@
 
 One row per file: model, mode, n, sampler, guidance / revaluation margin when set, seeds × episodes, the D4RL score (mean ± std over
 seeds), the first-reach score (the reference code's protocol, see `diar_sim.evaluate`), success,
-median first-reach step, held fraction, re-plans per episode and wall time. Files written before
-diar-eval reported the first-reach score are rescored from their per-episode records
-(`first_success_step`), with the same rule.
+median first-reach step, held fraction, re-plans per episode and wall time. Every column is
+recomputed from the per-episode records by ``diar_sim.evaluate.summarize``, the function diar-eval
+reports with, so files written before diar-eval reported the first-reach score get it too.
 
 ``--compact DIR`` also writes each file to DIR without the per-episode server summaries and
 latency samples (about 80 bytes per episode), which is what docs/results/ holds: enough to
@@ -22,46 +22,30 @@ that they are shards of the same thing) and prints its row.
 from __future__ import annotations
 
 import json
-import statistics
 import sys
 from pathlib import Path
 
-from diar_sim.envs import normalized_score as norm  # D4RL's normalisation, as diar-eval applies it
-from diar_sim.evaluate import merge_results
-from diar_sim.mazes import get_maze
-
-
-def pstd(xs: list[float]) -> float:
-    return statistics.pstdev(xs) if len(xs) > 1 else 0.0
+from diar_sim.evaluate import merge_results, summarize  # the scores exactly as diar-eval computes them
 
 
 def row(path: Path) -> str:
     r = json.loads(path.read_text())
-    maze, eps = r["maze"], r["episodes"]
-    horizon = get_maze(maze).horizon
-    seeds = sorted({e["seed"] for e in eps})
-    d4rl = [norm(maze, statistics.mean(e["return"] for e in eps if e["seed"] == s)) for s in seeds]
-    reach = []
-    for s in seeds:
-        credit = [horizon - e["first_success_step"] if e["first_success_step"] is not None else 0.0
-                  for e in eps if e["seed"] == s]
-        reach.append(norm(maze, statistics.mean(credit)))
-    arrived = [e for e in eps if e["first_success_step"] is not None]
-    held = [e["return"] / (e["steps"] - e["first_success_step"]) for e in arrived]
+    per_seed, o = summarize(r["maze"], r["episodes"])
     opts = r["config"].get("resolved_options") or r["config"].get("requested_options") or {}
     sampler = opts.get("sampler", "?")
     sampler += f"-{opts.get('sampler_steps')}" if sampler == "ddim" else f" T+{opts.get('extra_steps', 0)}"
     extra = [f"guidance {opts['guidance_weight']}" for _ in [0] if opts.get("guidance_weight")]
     extra += [f"margin {opts['revaluation_margin']}" for _ in [0] if opts.get("revaluation_margin")]
-    rp = r["overall"]["replans_per_episode"]
-    per_seed = len(eps) // len(seeds)
+    rp = o["replans_per_episode"]
+    nan = float("nan")
     return (
         f"| {r['model']['name']} | {opts.get('mode', '?')} | {opts.get('num_samples', '?')} | {sampler} | "
         f"{', '.join(extra) or '—'} | "
-        f"{len(seeds)} × {per_seed} | {statistics.mean(d4rl):.1f} ± {pstd(d4rl):.1f} | "
-        f"{statistics.mean(reach):.1f} ± {pstd(reach):.1f} | {len(arrived) / len(eps):.2f} | "
-        f"{statistics.median(e['first_success_step'] for e in arrived) if arrived else float('nan'):.0f} | "
-        f"{statistics.mean(held) if held else float('nan'):.2f} | "
+        f"{len(per_seed)} × {o['episodes'] // len(per_seed)} | "
+        f"{o['normalized_score_mean']:.1f} ± {o['normalized_score_std_over_seeds']:.1f} | "
+        f"{o['first_reach_score_mean']:.1f} ± {o['first_reach_score_std_over_seeds']:.1f} | {o['success_rate']:.2f} | "
+        f"{nan if o['first_reach_step_median'] is None else o['first_reach_step_median']:.0f} | "
+        f"{nan if o['held_fraction_mean'] is None else o['held_fraction_mean']:.2f} | "
         f"{rp['horizon']:.1f}, {rp['revaluation']:.1f} | {r['timing']['wall_s']:.0f} s |"
     )
 
