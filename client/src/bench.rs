@@ -223,6 +223,8 @@ impl Run {
 struct Pacer {
     period: Option<Duration>,
     next: Instant,
+    /// The run's end: no slot waits past it.
+    until: Instant,
 }
 
 impl Pacer {
@@ -231,14 +233,14 @@ impl Pacer {
     fn new(run: &Run, rng: &mut StdRng) -> Self {
         let period = run.shape.rate.filter(|r| *r > 0.0).map(|r| Duration::from_secs_f64(1.0 / r));
         let phase = period.map_or(Duration::ZERO, |p| p.mul_f64(rng.random_range(0.0..1.0)));
-        Self { period, next: Instant::now() + phase }
+        Self { period, next: Instant::now() + phase, until: run.until }
     }
 
-    /// Waits for the next slot, or for `until` (the run's end) if that comes first, so a paced
-    /// task does not sleep a whole period past the end of the run.
-    async fn tick(&mut self, until: Instant) {
+    /// Waits for the next slot, or for the run's end if that comes first, so a paced task does
+    /// not sleep a whole period past the end of the run.
+    async fn tick(&mut self) {
         let Some(p) = self.period else { return };
-        tokio::time::sleep_until(self.next.min(until).into()).await;
+        tokio::time::sleep_until(self.next.min(self.until).into()).await;
         self.next += p;
         let now = Instant::now();
         if self.next < now {
@@ -285,7 +287,7 @@ async fn unary_task(client: DiarClient, run: Arc<Run>, task: u64, tasks: u64) ->
         let mut step = 0u64;
         let mut obs = observation(&mut rng, run.dim);
         while step < run.cfg.steps_per_episode {
-            pace.tick(run.until).await;
+            pace.tick().await;
             if !run.take() {
                 break;
             }
@@ -338,7 +340,7 @@ async fn stream_task(client: DiarClient, run: Arc<Run>, task: u64, tasks: u64) -
         k += 1;
         t.episodes_started += 1;
         while s.step() < run.cfg.steps_per_episode {
-            pace.tick(run.until).await;
+            pace.tick().await;
             if !run.take() {
                 break;
             }
@@ -392,7 +394,7 @@ async fn batch_task(client: DiarClient, run: Arc<Run>, group: u64, groups: u64, 
         let mut obs: Vec<Vec<f32>> = (0..b.len()).map(|_| observation(&mut rng, run.dim)).collect();
         let mut step = 0;
         while step < run.cfg.steps_per_episode {
-            pace.tick(run.until).await;
+            pace.tick().await;
             if !run.take() {
                 break;
             }
