@@ -157,9 +157,9 @@ pub fn train(
         ids.sort_unstable();
         ids.into_iter().step_by(c.buffer_stride.max(1)).collect()
     };
-    let buf = Buffer::build(&skill, seg, stats, &strided(&split.train), progress)?;
+    let mut buf = Buffer::build(&skill, seg, stats, &strided(&split.train), progress)?;
     let val_ids: Vec<usize> = strided(&split.val).into_iter().take(c.val_segments).collect();
-    let val = Buffer::build(&skill, seg, stats, &val_ids, progress)?;
+    let mut val = Buffer::build(&skill, seg, stats, &val_ids, progress)?;
     let buffer_seconds = t0.elapsed().as_secs_f64();
     let reward_segments = buf.returns.iter().filter(|&&r| r > 0.0).count();
     progress.message(&format!(
@@ -197,7 +197,6 @@ pub fn train(
     progress.message(&format!("latent pool ready: {pool_len} states in {pool_seconds:.1} s"));
 
     // LDCQ's target: latents at every buffer row's own s_{t+H}.
-    let (mut buf, mut val) = (buf, val);
     let t2 = std::time::Instant::now();
     if c.q_target == QTarget::MaxQ {
         for (b, name, base) in [(&mut buf, "next-latents", cfg.seed ^ 0x6e78_7400), (&mut val, "next-latents-val", cfg.seed ^ 0x6e78_7401)] {
