@@ -64,3 +64,43 @@ def test_sampler_check_compares_served_samplers(dataset):
         assert row["executed_progress_to_goal_cells"] is None or abs(row["executed_progress_to_goal_cells"]) <= 30
     with pytest.raises(SystemExit):
         sampler_check(srv.addr, "", str(client_harness.FIXTURE), str(dataset), ["euler:3"], segments=1, samples=1)
+
+
+def test_hold_check_executes_every_candidate(dataset):
+    """The hold check against a real server on the tiny bundle: the oracle over the candidates is
+    at least the Q-chosen skill and at least their mean, every rate lies in [0, 1], the numpy state
+    decoder agrees with the served ŝ_{t+H}, and the data's own rate comes from states inside the
+    radius."""
+    pytest.importorskip("grpc", reason="grpcio is not installed (pip install 'diar-sim[client]')")
+    import client_harness
+    from diar_sim.checks import hold_check
+
+    srv = client_harness.shared_server()
+    r = hold_check(srv.addr, "", str(client_harness.FIXTURE), str(dataset), states=3, samples=5, seed=0)
+    assert r["maze"] == "umaze" and r["samples_per_state"] == 5 and r["data_states_inside"] > 0
+    assert 0 < r["data_held_fraction"] <= 1 and 0 <= r["data_ends_inside"] <= 1
+    assert set(r["sets"]) == {"moving", "at_rest"}
+    for row in r["sets"].values():
+        assert row["states"] == 3
+        assert row["held_fraction_oracle"] >= row["held_fraction_chosen"]
+        assert row["held_fraction_oracle"] >= row["held_fraction_all_candidates"]
+        assert row["ends_inside_any_candidate"] >= row["ends_inside_chosen"]
+        for k in ("held_fraction_chosen", "held_fraction_all_candidates", "revaluation_fires"):
+            assert 0 <= row[k] <= 1
+        assert row["spearman_q_vs_held"] is None or -1 <= row["spearman_q_vs_held"] <= 1
+        assert row["numpy_vs_served_prediction_error"] < 1e-3
+        assert 1 <= row["distinct_held_counts_per_state"] <= 5 and row["candidate_latent_std"] > 0
+    assert r["data_latent_std_inside"] > 0
+    ddpm = hold_check(srv.addr, "", str(client_harness.FIXTURE), str(dataset), states=2, samples=3, seed=0,
+                      sampler="ddpm:1")
+    assert ddpm["sampler"] == "ddpm:1" and ddpm["sets"]["at_rest"]["states"] == 2
+
+
+def test_spearman_with_ties_uses_average_ranks():
+    from diar_sim.checks import _average_ranks, _spearman_with_ties
+
+    assert list(_average_ranks(np.array([3.0, 1.0, 1.0, 2.0]))) == [3.0, 0.5, 0.5, 2.0]
+    # x = 1..4 against y = (0, 0, 0, 1): average ranks (1, 1, 1, 3) → r = sqrt(3/5).
+    assert _spearman_with_ties(np.array([1.0, 2.0, 3.0, 4.0]), np.array([0.0, 0.0, 0.0, 1.0])) == pytest.approx(
+        np.sqrt(0.6))
+

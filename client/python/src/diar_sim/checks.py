@@ -5,6 +5,8 @@
     python -m diar_sim.checks loss-curves --run RUN_DIR --out DIR
     python -m diar_sim.checks sampler --server HOST:PORT --model NAME --bundle DIR --dataset FILE.hdf5 \
         [--sampler ddim:10 --sampler ddpm:5] [--segments 48] [--samples 64]
+    python -m diar_sim.checks hold --server HOST:PORT --model NAME --bundle DIR --dataset FILE.hdf5 \
+        [--states 32] [--samples 100] [--sampler ddpm:5]
 
 * ``skill-replay``: encodes held-out dataset segments with the bundle's encoder (numpy
   re-implementation, :mod:`diar_sim.model_np`), puts the ball at each segment's start state and
@@ -20,6 +22,17 @@
   PointMaze for H steps: the distance to the state decoder's prediction ŝ_{t+H} (does the plan do
   what it promised?), the distance moved, and the progress toward the evaluation goal in maze
   cells (shortest path, 4-neighbour moves).
+* ``hold``: why the ball does not stay at the goal once it arrives. Two sets of start states
+  inside the goal radius: dataset states (moving, as the waypoint controller passes through) and
+  states at rest. For each it asks the server for a plan with every candidate latent (no
+  revaluation), executes *every* candidate's skill in PointMaze for H steps, and reports the
+  fraction of the H post-step observations inside the radius (the D4RL reward) for the Q-chosen
+  skill, for the best candidate in hindsight (an oracle over the same proposals), and over all
+  candidates; how Q ranks the candidates that hold (Spearman per state); and how often
+  revaluation would fire (V(s) > V(ŝ_{t+H}) of the chosen plan); and how far the candidates
+  spread (per-dimension std of the latents) against the encoder's latents of the data's own
+  segments from inside the radius, which also give the data's rate. A low oracle says the prior rarely proposes staying; a
+  high oracle with a low choice says Q cannot tell.
 * ``value-map``: V(x, y, vx = vy = 0) on a grid over the maze, drawn as a heat-map PNG with the
   walls and the evaluation goal; reports whether V rises toward the goal.
 """
@@ -31,7 +44,7 @@ import sys
 
 import numpy as np
 
-from .mazes import get_maze, make_pointmaze, set_ball_state
+from .mazes import REWARD_THRESHOLD, get_maze, make_pointmaze, set_ball_state
 from .model_np import Bundle
 
 
@@ -184,6 +197,125 @@ def sampler_check(server: str, model: str, bundle_dir: str, dataset: str, sample
     }
 
 
+def hold_check(server: str, model: str, bundle_dir: str, dataset: str, states: int = 32, samples: int = 100,
+               seed: int = 0, sampler: str | None = None) -> dict:
+    """See the module doc (``hold``). Returns the data's rates and one row per start-state set.
+    ``sampler`` is ``KIND:STEPS`` as in the sampler check; None keeps the bundle's default."""
+    opts = {"mode": "no_revaluation"}
+    if sampler is not None:
+        kind, steps = _parse_sampler(sampler)
+        opts.update({"sampler": kind, "sampler_steps" if kind == "ddim" else "extra_steps": steps})
+    import h5py
+
+    from .client import DiarClient
+
+    b = Bundle(bundle_dir)
+    h = b.horizon
+    with h5py.File(dataset, "r") as f:
+        maze = _maze_from_attrs(f)
+        obs = f["observations"][:]
+        act = f["actions"][:]
+    spec = get_maze(maze)
+    goal = spec.eval_goal_xy()
+    inside = np.linalg.norm(obs[:, :2] - goal, axis=1) <= REWARD_THRESHOLD
+    starts = np.flatnonzero(inside[: len(obs) - h])
+    if len(starts) == 0:
+        raise SystemExit(f"no state of {dataset} lies within {REWARD_THRESHOLD} of the goal")
+    # Post-step observations t+1..t+H, as the reward is computed.
+    data_windows = inside[starts[:, None] + np.arange(1, h + 1)]
+    rng = np.random.default_rng(seed)
+    # The spread of the encoder's latents over the data's own segments from inside the radius.
+    enc = rng.choice(starts, size=min(256, len(starts)), replace=False)
+    z_data, _ = b.encode(np.stack([b.normalize(obs[t : t + h]) for t in enc]),
+                         np.stack([act[t : t + h] for t in enc]).astype(np.float64))
+    moving = obs[rng.choice(starts, size=min(states, len(starts)), replace=False)].astype(np.float64)
+    radius = REWARD_THRESHOLD * np.sqrt(rng.uniform(0, 1, states))
+    angle = rng.uniform(0, 2 * np.pi, states)
+    at_rest = np.zeros((states, obs.shape[1]))
+    at_rest[:, 0] = goal[0] + radius * np.cos(angle)
+    at_rest[:, 1] = goal[1] + radius * np.sin(angle)
+    env = make_pointmaze(spec, seed=seed)
+
+    def execute(s0, latents):
+        """Inside-radius flags of the H post-step observations for each latent: (K, H)."""
+        flags = np.zeros((len(latents), h), dtype=bool)
+        for k, z in enumerate(latents):
+            set_ball_state(env, s0[:2], s0[2:])
+            s = s0
+            for j in range(h):
+                a = b.env_action(b.policy(b.normalize(s), z)[0])
+                s = env.point_env.step(np.asarray(a, dtype=np.float64))[0]
+                flags[k, j] = np.linalg.norm(s[:2] - goal) <= REWARD_THRESHOLD
+        return flags
+
+    rows = {}
+    with DiarClient(server) as c:
+        c.wait_for_serving(timeout=120)
+        for name, set_states in (("moving", moving), ("at_rest", at_rest)):
+            chosen, oracle, every, end_chosen, end_any, rank_corr, fires, pred_err = [], [], [], [], [], [], [], []
+            spread, distinct = [], []
+            for i, s0 in enumerate(set_states):
+                r = c.plan(s0, model=model, num_samples=samples, top_k=samples, seed=seed * 100_003 + i,
+                           options=opts, timeout=600)
+                z = np.array([list(cand.latent) for cand in r.candidates], dtype=np.float64)
+                q = np.array([cand.q for cand in r.candidates])
+                flags = execute(s0, z)  # candidates come best first
+                held = flags.mean(axis=1)
+                spread.append(z.std(axis=0).mean())
+                distinct.append(len(np.unique(flags.sum(axis=1))))
+                chosen.append(held[0])
+                oracle.append(held.max())
+                every.append(held.mean())
+                end_chosen.append(flags[0, -1])
+                end_any.append(flags[:, -1].any())
+                if distinct[-1] > 1:
+                    rank_corr.append(_spearman_with_ties(q, held))
+                v_now = float(b.value(b.normalize(s0)))
+                fires.append(r.HasField("v_future") and v_now > r.v_future)
+                pred, _ = b.predict_future(b.normalize(s0), z[0])
+                pred_err.append(np.linalg.norm(b.denormalize(pred)[:2] - np.array(r.predicted_future_state[:2])))
+            rows[name] = {
+                "states": len(set_states),
+                "held_fraction_chosen": float(np.mean(chosen)),
+                "held_fraction_oracle": float(np.mean(oracle)),
+                "held_fraction_all_candidates": float(np.mean(every)),
+                "ends_inside_chosen": float(np.mean(end_chosen)),
+                "ends_inside_any_candidate": float(np.mean(end_any)),
+                "spearman_q_vs_held": float(np.mean(rank_corr)) if rank_corr else None,
+                "states_with_varied_candidates": len(rank_corr),
+                "distinct_held_counts_per_state": float(np.mean(distinct)),
+                "candidate_latent_std": float(np.mean(spread)),
+                "revaluation_fires": float(np.mean(fires)),
+                "numpy_vs_served_prediction_error": float(np.max(pred_err)),
+            }
+    return {
+        "maze": maze,
+        "model": model,
+        "sampler": sampler or "bundle default",
+        "samples_per_state": int(samples),
+        "goal": [float(goal[0]), float(goal[1])],
+        "data_states_inside": int(len(starts)),
+        "data_held_fraction": float(data_windows.mean()),
+        "data_ends_inside": float(data_windows[:, -1].mean()),
+        "data_latent_std_inside": float(z_data.std(axis=0).mean()),
+        "sets": rows,
+    }
+
+
+def _average_ranks(x: np.ndarray) -> np.ndarray:
+    """Ranks 0..n-1 with tied values sharing their mean rank."""
+    order = np.argsort(x, kind="stable")
+    ranks = np.empty(len(x))
+    ranks[order] = np.arange(len(x))
+    _, inv = np.unique(x, return_inverse=True)
+    return (np.bincount(inv, ranks) / np.bincount(inv))[inv]
+
+
+def _spearman_with_ties(a: np.ndarray, b: np.ndarray) -> float:
+    """Spearman's rank correlation with average ranks for ties (many skills hold for 0 steps)."""
+    return float(np.corrcoef(_average_ranks(np.asarray(a)), _average_ranks(np.asarray(b)))[0, 1])
+
+
 def _cell_distances(grid: np.ndarray, goal_cell: tuple[int, int]) -> np.ndarray:
     """Shortest-path distance (4-neighbour moves) from every free cell to ``goal_cell``."""
     from collections import deque
@@ -326,8 +458,19 @@ def main(argv=None) -> int:
     sc.add_argument("--segments", type=int, default=48)
     sc.add_argument("--samples", type=int, default=64)
     sc.add_argument("--seed", type=int, default=0)
+    hc = sub.add_parser("hold")
+    hc.add_argument("--server", required=True)
+    hc.add_argument("--model", default="")
+    hc.add_argument("--bundle", required=True)
+    hc.add_argument("--dataset", required=True)
+    hc.add_argument("--states", type=int, default=32)
+    hc.add_argument("--samples", type=int, default=100)
+    hc.add_argument("--seed", type=int, default=0)
+    hc.add_argument("--sampler", default=None, help="KIND:STEPS (default: the bundle's sampler)")
     a = ap.parse_args(argv)
-    if a.cmd == "sampler":
+    if a.cmd == "hold":
+        res = hold_check(a.server, a.model, a.bundle, a.dataset, a.states, a.samples, a.seed, a.sampler)
+    elif a.cmd == "sampler":
         res = sampler_check(a.server, a.model, a.bundle, a.dataset, a.sampler or ["ddim:10", "ddpm:5"],
                             a.segments, a.samples, a.seed)
     elif a.cmd == "skill-replay":
