@@ -90,7 +90,7 @@ def test_hold_check_executes_every_candidate(dataset):
         assert row["spearman_q_vs_held"] is None or -1 <= row["spearman_q_vs_held"] <= 1
         assert row["numpy_vs_served_prediction_error"] < 1e-3
         assert 1 <= row["distinct_held_counts_per_state"] <= 5 and row["candidate_latent_std"] > 0
-    assert r["data_latent_std_inside"] > 0
+    assert r["data_latent_std_inside"] > 0 and r["data_latent_std_near_state"] > 0
     ddpm = hold_check(srv.addr, "", str(client_harness.FIXTURE), str(dataset), states=2, samples=3, seed=0,
                       sampler="ddpm:1")
     assert ddpm["sampler"] == "ddpm:1" and ddpm["sets"]["at_rest"]["states"] == 2

@@ -31,7 +31,8 @@
   candidates; how Q ranks the candidates that hold (Spearman per state); and how often
   revaluation would fire (V(s) > V(ŝ_{t+H}) of the chosen plan); and how far the candidates
   spread (per-dimension std of the latents) against the encoder's latents of the data's own
-  segments from inside the radius, which also give the data's rate. A low oracle says the prior rarely proposes staying; a
+  segments from inside the radius (all of them, and the 16 whose start state is nearest to each
+  moving start: the data's spread at one state), which also give the data's rate. A low oracle says the prior rarely proposes staying; a
   high oracle with a low choice says Q cannot tell.
 * ``value-map``: V(x, y, vx = vy = 0) on a grid over the maze, drawn as a heat-map PNG with the
   walls and the evaluation goal; reports whether V rises toward the goal.
@@ -228,7 +229,19 @@ def hold_check(server: str, model: str, bundle_dir: str, dataset: str, states: i
     enc = rng.choice(starts, size=min(256, len(starts)), replace=False)
     z_data, _ = b.encode(np.stack([b.normalize(obs[t : t + h]) for t in enc]),
                          np.stack([act[t : t + h] for t in enc]).astype(np.float64))
-    moving = obs[rng.choice(starts, size=min(states, len(starts)), replace=False)].astype(np.float64)
+    moving_at = rng.choice(starts, size=min(states, len(starts)), replace=False)
+    moving = obs[moving_at].astype(np.float64)
+    # The data's own spread at (nearly) the same state: the encoder's latents of the 16 segments
+    # whose start is nearest to each moving start state (normalised units; other windows only).
+    starts_n = b.normalize(obs[starts])
+    near_std = []
+    for t in moving_at:
+        d = np.linalg.norm(starts_n - b.normalize(obs[t]), axis=1)
+        d[np.abs(starts - t) < h] = np.inf
+        nn = starts[np.argsort(d)[:16]]
+        z_nn, _ = b.encode(np.stack([b.normalize(obs[u : u + h]) for u in nn]),
+                           np.stack([act[u : u + h] for u in nn]).astype(np.float64))
+        near_std.append(z_nn.std(axis=0).mean())
     radius = REWARD_THRESHOLD * np.sqrt(rng.uniform(0, 1, states))
     angle = rng.uniform(0, 2 * np.pi, states)
     at_rest = np.zeros((states, obs.shape[1]))
@@ -298,6 +311,7 @@ def hold_check(server: str, model: str, bundle_dir: str, dataset: str, states: i
         "data_held_fraction": float(data_windows.mean()),
         "data_ends_inside": float(data_windows[:, -1].mean()),
         "data_latent_std_inside": float(z_data.std(axis=0).mean()),
+        "data_latent_std_near_state": float(np.mean(near_std)),
         "sets": rows,
     }
 
