@@ -67,9 +67,9 @@ def main(argv: list[str]) -> int:
         out_dir, argv = Path(argv[1]), argv[2:]
     elif argv[:1] == ["--merge"] and len(argv) >= 2:
         merged, argv = Path(argv[1]), argv[2:]
-    if not argv:
+    if not argv or argv[0] in ("-h", "--help"):
         print(__doc__)
-        return 2
+        return 0 if argv else 2
     if out_dir is not None:
         for p in argv:
             write_compact(json.loads(Path(p).read_text()), out_dir / Path(p).name)
