@@ -87,14 +87,11 @@ def skill_replay(bundle_dir: str, dataset: str, segments: int = 200, seed: int =
     env = make_pointmaze(get_maze(maze), seed=seed)
 
     def rollout(t, latent=None, actions=None):
+        if actions is None:
+            return _execute_skill(env, b, obs[t], latent)[-1, :2]
         set_ball_state(env, obs[t, :2], obs[t, 2:])
-        s = obs[t].astype(np.float64)
         for k in range(h):
-            if actions is not None:
-                a = actions[k]
-            else:
-                a = b.env_action(b.policy(b.normalize(s), latent)[0])
-            s = env.point_env.step(np.asarray(a, dtype=np.float64))[0]
+            s = env.point_env.step(np.asarray(actions[k], dtype=np.float64))[0]
         return s[:2]
 
     policy_err, data_err, shuffled_err = [], [], []
@@ -114,6 +111,19 @@ def skill_replay(bundle_dir: str, dataset: str, segments: int = 200, seed: int =
         "other_segment_latent_error": float(np.mean(shuffled_err)),
         "state_decoder_position_error": float(np.linalg.norm(pred[:, :2] - target, axis=1).mean()),
     }
+
+
+def _execute_skill(env, b: Bundle, s0: np.ndarray, latent: np.ndarray) -> np.ndarray:
+    """Puts the ball at state ``s0`` (env units) and runs π(a | s, z) (mean) closed-loop for H
+    steps; returns the H post-step observations (H, obs)."""
+    set_ball_state(env, s0[:2], s0[2:])
+    s = np.asarray(s0, dtype=np.float64)
+    out = []
+    for _ in range(b.horizon):
+        a = b.env_action(b.policy(b.normalize(s), latent)[0])
+        s = env.point_env.step(np.asarray(a, dtype=np.float64))[0]
+        out.append(s)
+    return np.array(out)
 
 
 def _parse_sampler(text: str) -> tuple[str, int]:
@@ -138,14 +148,6 @@ def sampler_check(server: str, model: str, bundle_dir: str, dataset: str, sample
     def cells_to_goal(xy):
         return geo[_cell_of(maze_spec.grid, xy[0], xy[1])]
 
-    def execute(t, latent):
-        set_ball_state(env, obs[t, :2], obs[t, 2:])
-        s = obs[t].astype(np.float64)
-        for _ in range(h):
-            a = b.env_action(b.policy(b.normalize(s), latent)[0])
-            s = env.point_env.step(np.asarray(a, dtype=np.float64))[0]
-        return s[:2]
-
     rows = {}
     with DiarClient(server) as c:
         c.wait_for_serving(timeout=120)
@@ -167,7 +169,7 @@ def sampler_check(server: str, model: str, bundle_dir: str, dataset: str, sample
                 qs = np.array([cand.q for cand in r.candidates])
                 q_best.append(r.best.q)
                 q_mean.append(qs.mean())
-                end = execute(t, np.array(r.best.latent, dtype=np.float64))
+                end = _execute_skill(env, b, obs[t], np.array(r.best.latent, dtype=np.float64))[-1, :2]
                 follow.append(np.linalg.norm(end - np.array(r.predicted_future_state[:2])))
                 moved.append(np.linalg.norm(end - obs[t, :2]))
                 before, after = cells_to_goal(obs[t, :2]), cells_to_goal(end)
@@ -249,18 +251,6 @@ def hold_check(server: str, model: str, bundle_dir: str, dataset: str, states: i
     at_rest[:, 1] = goal[1] + radius * np.sin(angle)
     env = make_pointmaze(spec, seed=seed)
 
-    def execute(s0, latents):
-        """Inside-radius flags of the H post-step observations for each latent: (K, H)."""
-        flags = np.zeros((len(latents), h), dtype=bool)
-        for k, z in enumerate(latents):
-            set_ball_state(env, s0[:2], s0[2:])
-            s = s0
-            for j in range(h):
-                a = b.env_action(b.policy(b.normalize(s), z)[0])
-                s = env.point_env.step(np.asarray(a, dtype=np.float64))[0]
-                flags[k, j] = np.linalg.norm(s[:2] - goal) <= REWARD_THRESHOLD
-        return flags
-
     rows = {}
     with DiarClient(server) as c:
         c.wait_for_serving(timeout=120)
@@ -272,7 +262,9 @@ def hold_check(server: str, model: str, bundle_dir: str, dataset: str, states: i
                            options=opts, timeout=600)
                 z = np.array([list(cand.latent) for cand in r.candidates], dtype=np.float64)
                 q = np.array([cand.q for cand in r.candidates])
-                flags = execute(s0, z)  # candidates come best first
+                # Inside-radius flags of each candidate's H post-step observations (K, H), best first.
+                flags = np.stack([np.linalg.norm(_execute_skill(env, b, s0, zk)[:, :2] - goal, axis=1)
+                                  <= REWARD_THRESHOLD for zk in z])
                 held = flags.mean(axis=1)
                 spread.append(z.std(axis=0).mean())
                 distinct.append(len(np.unique(flags.sum(axis=1))))
