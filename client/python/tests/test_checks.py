@@ -104,3 +104,21 @@ def test_spearman_with_ties_uses_average_ranks():
     assert _spearman_with_ties(np.array([1.0, 2.0, 3.0, 4.0]), np.array([0.0, 0.0, 0.0, 1.0])) == pytest.approx(
         np.sqrt(0.6))
 
+
+def test_held_flags_follow_the_reward_radius():
+    """From rest at the goal's centre the first post-step observation is inside the radius (one
+    step cannot cover 0.5); from the far end of the U, behind its wall, no step of a 30-step skill
+    is."""
+    from diar_sim.checks import _held_flags
+    from diar_sim.mazes import make_pointmaze
+    from diar_sim.model_np import Bundle
+
+    b = Bundle(str(FIXTURE))
+    spec = get_maze("umaze")
+    goal = spec.eval_goal_xy()
+    env = make_pointmaze(spec, seed=0)
+    latents = np.random.default_rng(0).normal(size=(4, b.manifest["latent_dim"]))
+    at_goal = _held_flags(env, b, np.array([goal[0], goal[1], 0.0, 0.0]), latents, goal)
+    assert at_goal.shape == (4, b.horizon) and at_goal[:, 0].all()
+    far = _held_flags(env, b, np.array([goal[0], -goal[1], 0.0, 0.0]), latents, goal)
+    assert not far.any()

@@ -59,20 +59,30 @@ def _maze_from_attrs(f) -> str:
     raise SystemExit(f"cannot tell the maze from the dataset attribute env_id={env_id!r}")
 
 
+def _read_dataset(dataset: str):
+    """(maze, observations (N, obs), actions (N, act)) of a D4RL-format HDF5 file."""
+    import h5py
+
+    with h5py.File(dataset, "r") as f:
+        return _maze_from_attrs(f), f["observations"][:], f["actions"][:]
+
+
+def _windows(b: Bundle, obs, act, starts):
+    """The H-step windows starting at ``starts``: normalised states (S, H, obs) and actions
+    (S, H, act)."""
+    h = b.horizon
+    return (np.stack([b.normalize(obs[t : t + h]) for t in starts]),
+            np.stack([act[t : t + h] for t in starts]).astype(np.float64))
+
+
 def _encoded_segments(b: Bundle, dataset: str, segments: int, seed: int):
     """``segments`` random H-step windows of the dataset, encoded: (maze, observations, actions,
     window starts, normalised window states (S, H, obs), encoder mean and std (S, latent))."""
-    import h5py
-
     h = b.horizon
-    with h5py.File(dataset, "r") as f:
-        maze = _maze_from_attrs(f)
-        obs = f["observations"][:]
-        act = f["actions"][:]
+    maze, obs, act = _read_dataset(dataset)
     rng = np.random.default_rng(seed)
     starts = rng.integers(0, len(obs) - h - 1, size=segments)
-    s_seq = np.stack([b.normalize(obs[t : t + h]) for t in starts])
-    a_seq = np.stack([act[t : t + h] for t in starts]).astype(np.float64)
+    s_seq, a_seq = _windows(b, obs, act, starts)
     z, z_std = b.encode(s_seq, a_seq)
     return maze, obs, act, starts, s_seq, z, z_std
 
@@ -126,6 +136,19 @@ def _execute_skill(env, b: Bundle, s0: np.ndarray, latent: np.ndarray) -> np.nda
     return np.array(out)
 
 
+def _sampler_options(spec: str) -> dict:
+    """Plan options for a ``KIND:STEPS`` sampler spec, without revaluation."""
+    kind, steps = _parse_sampler(spec)
+    return {"mode": "no_revaluation", "sampler": kind, "sampler_steps" if kind == "ddim" else "extra_steps": steps}
+
+
+def _held_flags(env, b: Bundle, s0: np.ndarray, latents: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """For each latent (K, latent), whether each of its skill's H post-step observations from
+    ``s0`` lies within the reward radius of ``goal`` (the D4RL reward): (K, H) bool."""
+    return np.stack([np.linalg.norm(_execute_skill(env, b, s0, z)[:, :2] - goal, axis=1) <= REWARD_THRESHOLD
+                     for z in latents])
+
+
 def _parse_sampler(text: str) -> tuple[str, int]:
     kind, _, steps = text.partition(":")
     if kind not in ("ddim", "ddpm") or not steps.isdigit():
@@ -152,9 +175,7 @@ def sampler_check(server: str, model: str, bundle_dir: str, dataset: str, sample
     with DiarClient(server) as c:
         c.wait_for_serving(timeout=120)
         for spec in samplers:
-            kind, steps = _parse_sampler(spec)
-            opts = {"sampler": kind, "mode": "no_revaluation"}
-            opts["sampler_steps" if kind == "ddim" else "extra_steps"] = steps
+            opts = _sampler_options(spec)
             own, other, q_best, q_mean, follow, moved, norms, progress = [], [], [], [], [], [], [], []
             pooled = []
             for i, t in enumerate(starts):
@@ -204,20 +225,12 @@ def hold_check(server: str, model: str, bundle_dir: str, dataset: str, states: i
                seed: int = 0, sampler: str | None = None) -> dict:
     """See the module doc (``hold``). Returns the data's rates and one row per start-state set.
     ``sampler`` is ``KIND:STEPS`` as in the sampler check; None keeps the bundle's default."""
-    opts = {"mode": "no_revaluation"}
-    if sampler is not None:
-        kind, steps = _parse_sampler(sampler)
-        opts.update({"sampler": kind, "sampler_steps" if kind == "ddim" else "extra_steps": steps})
-    import h5py
-
     from .client import DiarClient
 
+    opts = {"mode": "no_revaluation"} if sampler is None else _sampler_options(sampler)
     b = Bundle(bundle_dir)
     h = b.horizon
-    with h5py.File(dataset, "r") as f:
-        maze = _maze_from_attrs(f)
-        obs = f["observations"][:]
-        act = f["actions"][:]
+    maze, obs, act = _read_dataset(dataset)
     spec = get_maze(maze)
     goal = spec.eval_goal_xy()
     inside = np.linalg.norm(obs[:, :2] - goal, axis=1) <= REWARD_THRESHOLD
@@ -229,8 +242,7 @@ def hold_check(server: str, model: str, bundle_dir: str, dataset: str, states: i
     rng = np.random.default_rng(seed)
     # The spread of the encoder's latents over the data's own segments from inside the radius.
     enc = rng.choice(starts, size=min(256, len(starts)), replace=False)
-    z_data, _ = b.encode(np.stack([b.normalize(obs[t : t + h]) for t in enc]),
-                         np.stack([act[t : t + h] for t in enc]).astype(np.float64))
+    z_data, _ = b.encode(*_windows(b, obs, act, enc))
     moving_at = rng.choice(starts, size=min(states, len(starts)), replace=False)
     moving = obs[moving_at].astype(np.float64)
     # The data's own spread at (nearly) the same state: the encoder's latents of the 16 segments
@@ -241,8 +253,7 @@ def hold_check(server: str, model: str, bundle_dir: str, dataset: str, states: i
         d = np.linalg.norm(starts_n - b.normalize(obs[t]), axis=1)
         d[np.abs(starts - t) < h] = np.inf
         nn = starts[np.argsort(d)[:16]]
-        z_nn, _ = b.encode(np.stack([b.normalize(obs[u : u + h]) for u in nn]),
-                           np.stack([act[u : u + h] for u in nn]).astype(np.float64))
+        z_nn, _ = b.encode(*_windows(b, obs, act, nn))
         near_std.append(z_nn.std(axis=0).mean())
     radius = REWARD_THRESHOLD * np.sqrt(rng.uniform(0, 1, states))
     angle = rng.uniform(0, 2 * np.pi, states)
@@ -262,9 +273,7 @@ def hold_check(server: str, model: str, bundle_dir: str, dataset: str, states: i
                            options=opts, timeout=600)
                 z = np.array([list(cand.latent) for cand in r.candidates], dtype=np.float64)
                 q = np.array([cand.q for cand in r.candidates])
-                # Inside-radius flags of each candidate's H post-step observations (K, H), best first.
-                flags = np.stack([np.linalg.norm(_execute_skill(env, b, s0, zk)[:, :2] - goal, axis=1)
-                                  <= REWARD_THRESHOLD for zk in z])
+                flags = _held_flags(env, b, s0, z, goal)  # (K, H), candidates best first
                 held = flags.mean(axis=1)
                 spread.append(z.std(axis=0).mean())
                 distinct.append(len(np.unique(flags.sum(axis=1))))
