@@ -28,12 +28,71 @@ pub enum Error {
     /// A configuration is inconsistent.
     #[error("invalid configuration: {0}")]
     Config(String),
+    /// Reading or writing a file failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file or directory.
+        path: PathBuf,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+    /// A JSON document (run state, configuration, summary) could not be read or written.
+    #[error("{what}: {source}")]
+    Json {
+        /// What was being read or written (usually a path).
+        what: String,
+        /// The serde error.
+        source: serde_json::Error,
+    },
+    /// Training diverged: a loss became non-finite.
+    #[error("{stage} training diverged: {what} became {value} at step {step}")]
+    Diverged {
+        /// The training stage (`vae`, `denoiser`, `qv`, ...).
+        stage: &'static str,
+        /// The quantity that diverged (a loss name).
+        what: String,
+        /// Its value (NaN or ±inf).
+        value: f64,
+        /// The optimisation step.
+        step: u64,
+    },
+    /// A checkpoint or artifact lacks something it must hold, or holds something inconsistent.
+    #[error("{path}: {reason}")]
+    Artifact {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The planner could not decide (an internal inconsistency or a failed network call).
+    #[error("planning failed: {0}")]
+    Planning(String),
+    /// The requested compute device is not available in this build or on this machine.
+    #[error("device {requested:?}: {reason}")]
+    Device {
+        /// The device as requested (`cpu`, `cuda:0`, ...).
+        requested: String,
+        /// Why it cannot be used.
+        reason: String,
+    },
 }
 
 impl Error {
     /// Shorthand for [`Error::InvalidInput`].
     pub fn invalid(field: impl Into<String>, reason: impl Into<String>) -> Self {
         Self::InvalidInput { field: field.into(), reason: reason.into() }
+    }
+
+    /// Shorthand for [`Error::Io`], for `map_err`: `.map_err(Error::io(&path))`.
+    pub fn io(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> Self {
+        let path = path.into();
+        move |source| Self::Io { path, source }
+    }
+
+    /// Shorthand for [`Error::Json`], for `map_err`: `.map_err(Error::json(path.display()))`.
+    pub fn json(what: impl std::fmt::Display) -> impl FnOnce(serde_json::Error) -> Self {
+        let what = what.to_string();
+        move |source| Self::Json { what, source }
     }
 }
 
@@ -58,7 +117,7 @@ pub enum BundleError {
         source: serde_json::Error,
     },
     /// The manifest's `format_version` is not one this build understands.
-    #[error("{path}: unsupported bundle format version {found} (this build reads {supported})")]
+    #[error("{path}: unsupported bundle format version {found} (this build reads versions 1 to {supported}; a newer bundle needs a newer diar)")]
     UnsupportedFormat {
         /// The manifest file.
         path: PathBuf,
