@@ -6,7 +6,7 @@
 //!
 //! DIAR trains in three stages (Park et al., ICLR 2025):
 //! 1. a β-VAE skill model over H-step state/action segments ([`models::SkillModel`]), with a
-//!    transformer diffusion prior as auxiliary loss ([`models::PriorTransformer`]);
+//!    auxiliary transformer denoiser as loss L4 ([`models::AuxDenoiser`]);
 //! 2. a latent diffusion model μψ(z | s) predicting z_0 ([`models::Denoiser`], [`diffusion`]);
 //! 3. twin Q networks and a V network ([`models::TwinQ`], [`models::ValueNet`]).
 //!
@@ -17,12 +17,15 @@
 
 pub mod bundle;
 pub mod data;
+pub mod device;
 pub mod diffusion;
 pub mod error;
 pub mod models;
 pub mod nn;
 pub mod planner;
+#[cfg(feature = "train")]
 pub mod train;
 
 pub use bundle::{Bundle, Manifest};
+pub use device::DeviceChoice;
 pub use error::{BundleError, Error, Result};

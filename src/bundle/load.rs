@@ -8,7 +8,7 @@ use super::manifest::{MANIFEST_FILE, Manifest};
 use super::verify::load_network;
 use crate::diffusion::Schedule;
 use crate::error::BundleError;
-use crate::models::{Denoiser, PriorTransformer, SkillModel, TwinQ, ValueNet};
+use crate::models::{Denoiser, AuxDenoiser, SkillModel, TwinQ, ValueNet};
 
 /// Largest manifest accepted (bytes); a manifest is a few KB.
 const MAX_MANIFEST_BYTES: u64 = 4 << 20;
@@ -28,10 +28,12 @@ pub struct Bundle {
     pub q: TwinQ,
     /// V.
     pub value: ValueNet,
-    /// The VAE's transformer prior, when the bundle carries it.
-    pub prior: Option<PriorTransformer>,
+    /// The VAE's auxiliary transformer denoiser, when the bundle carries it (training only).
+    pub aux_denoiser: Option<AuxDenoiser>,
     /// The diffusion schedule.
     pub schedule: Schedule,
+    /// The device every network was built on (the planner computes there).
+    pub device: Device,
 }
 
 impl Bundle {
@@ -48,8 +50,9 @@ impl Bundle {
             });
         }
         let text = std::fs::read(&path).map_err(io)?;
-        let manifest: Manifest =
+        let mut manifest: Manifest =
             serde_json::from_slice(&text).map_err(|source| BundleError::Manifest { path: path.clone(), source })?;
+        manifest.upgrade();
         manifest.validate(&path)?;
         Ok(manifest)
     }
@@ -75,10 +78,10 @@ impl Bundle {
             load_network(dir, &n.denoiser.file, &n.denoiser.sha256, device, |vb| Denoiser::new(&n.denoiser.config, vb))?;
         let q = load_network(dir, &n.q.file, &n.q.sha256, device, |vb| TwinQ::new(&n.q.config, vb))?;
         let value = load_network(dir, &n.value.file, &n.value.sha256, device, |vb| ValueNet::new(&n.value.config, vb))?;
-        let prior = match &n.prior {
-            Some(p) => Some(load_network(dir, &p.file, &p.sha256, device, |vb| PriorTransformer::new(&p.config, vb))?),
+        let aux_denoiser = match &n.aux_denoiser {
+            Some(p) => Some(load_network(dir, &p.file, &p.sha256, device, |vb| AuxDenoiser::new(&p.config, vb))?),
             None => None,
         };
-        Ok(Self { dir: dir.to_path_buf(), manifest, skill, denoiser, q, value, prior, schedule })
+        Ok(Self { dir: dir.to_path_buf(), manifest, skill, denoiser, q, value, aux_denoiser, schedule, device: device.clone() })
     }
 }
