@@ -7,7 +7,7 @@
 //! Each call to [`Episode::act`] with the current observation s_{t+h}:
 //! 1. **START** — no plan yet: plan from the observation.
 //! 2. **HORIZON** — the plan's H actions are spent: plan again.
-//! 3. **REVALUATION** (mode `diar`) — if V(s_{t+h}) > V(ŝ_{t+H}) + margin, the current latent is
+//! 3. **REVALUATION** (mode `diar`, [`revaluation`]) — if V(s_{t+h}) > V(ŝ_{t+H}) + margin, the current latent is
 //!    expected to lead somewhere worse than where the agent already is: plan again from s_{t+h}.
 //! 4. Otherwise act with the mean of π(a | s_{t+h}, z*).
 //!
@@ -25,9 +25,14 @@ mod networks;
 mod normalize;
 mod options;
 mod plan;
+pub mod revaluation;
+mod shared;
+mod step;
 
 pub use episode::{Decision, Episode, EpisodeCounters, ReplanReason};
 pub use networks::PolicyNetworks;
 pub use normalize::Normalizer;
-pub use options::{EpisodeOptions, Mode, RevaluationOptions};
-pub use plan::{Plan, Planner};
+pub use options::{EpisodeOptions, Mode};
+pub use plan::Plan;
+pub use revaluation::RevaluationOptions;
+pub use shared::Planner;

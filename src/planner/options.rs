@@ -2,6 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::RevaluationOptions;
 use crate::diffusion::{SamplerConfig, Schedule};
 use crate::error::{Error, Result};
 
@@ -32,29 +33,6 @@ impl Mode {
     /// Whether V is evaluated at all.
     pub fn uses_value(self) -> bool {
         self != Self::Ldcq
-    }
-}
-
-/// The edge cases of Adaptive Revaluation that the paper leaves open.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
-pub struct RevaluationOptions {
-    /// Apply the test right after a plan (h = 0: V(s_t) against V(ŝ_{t+H}) of the new plan) and
-    /// re-sample when it fails. Default true: Algorithm 2 runs its check at h = 0 too.
-    pub check_after_plan: bool,
-    /// Most re-samples one step may trigger (after the first plan of that step); then the plan
-    /// with the highest V(ŝ_{t+H}) found is kept. Default 2.
-    pub max_resamples: u32,
-    /// Re-plan only when V(s_now) > V(ŝ_{t+H}) + margin. Default 0 (the paper's rule).
-    pub margin: f64,
-    /// Do not re-plan for revaluation before this many steps of a plan were executed (0 = any
-    /// step). Default 0.
-    pub min_steps_between: usize,
-}
-
-impl Default for RevaluationOptions {
-    fn default() -> Self {
-        Self { check_after_plan: true, max_resamples: 2, margin: 0.0, min_steps_between: 0 }
     }
 }
 

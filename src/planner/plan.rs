@@ -1,13 +1,8 @@
-//! The [`Planner`] and batched plan construction (Algorithm 2, lines 4–8).
+//! Batched plan construction (Algorithm 2, lines 4–8): sample n latents from μψ(z | s), rank
+//! them by min(Q1, Q2), keep z*, predict ŝ_{t+H} and evaluate V(ŝ_{t+H}).
 
-use std::sync::Arc;
-
-use candle_core::{Device, Tensor};
-
-use super::episode::Episode;
-use super::{EpisodeOptions, Mode, Normalizer, PolicyNetworks, RevaluationOptions};
-use crate::bundle::Bundle;
-use crate::diffusion::{Schedule, SeededNoise};
+use super::{EpisodeOptions, Planner, PolicyNetworks};
+use crate::diffusion::SeededNoise;
 use crate::error::{Error, Result};
 
 /// A plan for one state, in environment units, with every candidate (for the stateless Plan API).
@@ -44,76 +39,7 @@ pub(crate) struct PlanCore {
     pub candidates: Option<(Vec<f32>, Vec<f32>, usize)>,
 }
 
-/// The immutable networks of a bundle plus everything needed to turn them into decisions;
-/// shared (through an `Arc`) by all episodes of that bundle.
-#[derive(Debug)]
-pub struct Planner<M: PolicyNetworks = Bundle> {
-    nets: M,
-    normalizer: Normalizer,
-    defaults: EpisodeOptions,
-    schedule: Schedule,
-    device: Device,
-}
-
-impl Planner<Bundle> {
-    /// A planner over a loaded bundle, with the manifest's planner defaults and
-    /// [`RevaluationOptions::default`].
-    pub fn from_bundle(bundle: Bundle) -> Result<Self> {
-        let m = &bundle.manifest;
-        let defaults = EpisodeOptions {
-            num_samples: m.planner.num_samples,
-            sampler: m.planner.sampler.clone(),
-            guidance_weight: m.planner.guidance_weight,
-            mode: Mode::Diar,
-            revaluation: RevaluationOptions::default(),
-        };
-        let normalizer = Normalizer::from_manifest(m);
-        let schedule = bundle.schedule.clone();
-        Self::new(bundle, normalizer, defaults, schedule, Device::Cpu)
-    }
-}
-
 impl<M: PolicyNetworks> Planner<M> {
-    /// A planner over any [`PolicyNetworks`].
-    pub fn new(nets: M, normalizer: Normalizer, defaults: EpisodeOptions, schedule: Schedule, device: Device) -> Result<Self> {
-        if normalizer.obs_dim() != nets.obs_dim() {
-            return Err(Error::Config("normaliser and networks disagree on obs_dim".into()));
-        }
-        defaults.validate(&schedule)?;
-        Ok(Self { nets, normalizer, defaults, schedule, device })
-    }
-
-    /// The networks.
-    pub fn networks(&self) -> &M {
-        &self.nets
-    }
-
-    /// The default episode options.
-    pub fn defaults(&self) -> &EpisodeOptions {
-        &self.defaults
-    }
-
-    /// The normaliser.
-    pub fn normalizer(&self) -> &Normalizer {
-        &self.normalizer
-    }
-
-    /// The diffusion schedule (for validating sampler options).
-    pub fn schedule(&self) -> &Schedule {
-        &self.schedule
-    }
-
-    /// Starts an episode with `options` (validated) and a seed for all its sampling.
-    pub fn start_episode(self: &Arc<Self>, options: EpisodeOptions, seed: u64) -> Result<Episode<M>> {
-        options.validate(&self.schedule)?;
-        Ok(Episode::new(Arc::clone(self), options, seed))
-    }
-
-    pub(crate) fn tensor(&self, rows: &[&[f32]], width: usize) -> Result<Tensor> {
-        let flat: Vec<f32> = rows.iter().flat_map(|r| r.iter().copied()).collect();
-        Ok(Tensor::from_vec(flat, (rows.len(), width), &self.device)?)
-    }
-
     /// Plans for `k` normalised states that share `opts`, one noise stream each, in one batched
     /// pass through every network.
     pub(crate) fn plan_normalized(
@@ -130,7 +56,7 @@ impl<M: PolicyNetworks> Planner<M> {
         let lat_rows = lat.to_vec3::<f32>()?;
         let mut best = Vec::with_capacity(k);
         for (i, qs) in q.iter().enumerate() {
-            let b = argmax(qs).ok_or_else(|| Error::Config(format!("every Q value of state {i} is non-finite")))?;
+            let b = argmax(qs).ok_or_else(|| Error::Planning(format!("every Q value of state {i} is non-finite")))?;
             best.push(b);
         }
         let zs: Vec<&[f32]> = best.iter().enumerate().map(|(i, &b)| lat_rows[i][b].as_slice()).collect();
