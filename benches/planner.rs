@@ -38,7 +38,7 @@ fn main() {
     }
     let quick = std::env::args().any(|a| a == "--quick");
     let dir = tempfile::tempdir().unwrap();
-    let spec = RandomBundleSpec { with_prior: false, ..RandomBundleSpec::paper_sized("bench") };
+    let spec = RandomBundleSpec { with_aux_denoiser: false, ..RandomBundleSpec::paper_sized("bench") };
     write_random_bundle(dir.path(), &spec, 1).unwrap();
     let bundle = Bundle::load(dir.path(), &Device::Cpu).unwrap();
     let m = bundle.manifest.clone();

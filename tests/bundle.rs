@@ -11,7 +11,7 @@ use diar::BundleError;
 use crate::common::values;
 
 fn fresh(dir: &Path) -> Manifest {
-    write_random_bundle(dir, &RandomBundleSpec { with_prior: true, ..RandomBundleSpec::tiny("maze2d-test") }, 11).unwrap()
+    write_random_bundle(dir, &RandomBundleSpec { with_aux_denoiser: true, ..RandomBundleSpec::tiny("maze2d-test") }, 11).unwrap()
 }
 
 fn load(dir: &Path) -> Result<Bundle, BundleError> {
@@ -44,7 +44,7 @@ fn save_then_load_round_trips_bit_exactly() {
     let written = fresh(tmp.path());
     let b = load(tmp.path()).unwrap();
     assert_eq!(b.manifest, written);
-    assert!(b.prior.is_some());
+    assert!(b.aux_denoiser.is_some());
     let weights = random_weights(&written, 11).unwrap();
     for (file, map) in [("skill", &weights.skill), ("denoiser", &weights.denoiser), ("q", &weights.q), ("value", &weights.value)] {
         let on_disk = candle_core::safetensors::load(tmp.path().join(format!("{file}.safetensors")), &Device::Cpu).unwrap();
@@ -81,8 +81,8 @@ fn malformed_manifest_json_is_a_manifest_error() {
 fn unknown_format_version_is_refused() {
     let tmp = tempfile::tempdir().unwrap();
     fresh(tmp.path());
-    edit_manifest(tmp.path(), |m| m["format_version"] = 2.into());
-    assert!(matches!(load(tmp.path()), Err(BundleError::UnsupportedFormat { found: 2, supported: 1, .. })));
+    edit_manifest(tmp.path(), |m| m["format_version"] = 3.into());
+    assert!(matches!(load(tmp.path()), Err(BundleError::UnsupportedFormat { found: 3, supported: 2, .. })));
 }
 
 #[test]

@@ -5,7 +5,7 @@ use std::collections::HashMap;
 use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
 use diar::bundle::random::{RandomBundleSpec, random_weights};
-use diar::models::{Denoiser, PriorTransformer, SkillModel, TwinQ, ValueNet};
+use diar::models::{Denoiser, AuxDenoiser, SkillModel, TwinQ, ValueNet};
 use diar::nn::init::{reseed_varmap, seeded_parameters, varmap_tensors};
 
 use crate::common::values;
@@ -18,7 +18,7 @@ fn randn(shape: &[usize], seed: u64) -> Tensor {
 }
 
 fn tiny() -> diar::Manifest {
-    RandomBundleSpec { with_prior: true, ..RandomBundleSpec::tiny("t") }.manifest()
+    RandomBundleSpec { with_aux_denoiser: true, ..RandomBundleSpec::tiny("t") }.manifest()
 }
 
 #[test]
@@ -38,7 +38,7 @@ fn every_network_has_the_documented_shapes() {
     let zz = z.unsqueeze(1).unwrap().broadcast_as((b, h, 16)).unwrap().contiguous().unwrap();
     assert_eq!(skill.policy(&randn(&[b, h, 4], 3), &zz).unwrap().mean.dims(), &[b, h, 2]);
     assert_eq!(skill.predict_future(&randn(&[b, 4], 4), &z).unwrap().mean.dims(), &[b, 4]);
-    assert_eq!(skill.prior(&randn(&[b, 4], 5)).unwrap().std.dims(), &[b, 16]);
+    assert_eq!(skill.state_prior(&randn(&[b, 4], 5)).unwrap().std.dims(), &[b, 16]);
 
     let den = Denoiser::new(&n.denoiser.config, VarBuilder::from_tensors(w.denoiser, DType::F32, &dev)).unwrap();
     let steps = Tensor::from_vec(vec![1f32, 10., 100., 250., 500.], b, &dev).unwrap();
@@ -61,9 +61,9 @@ fn every_network_has_the_documented_shapes() {
     let v = ValueNet::new(&n.value.config, VarBuilder::from_tensors(w.value, DType::F32, &dev)).unwrap();
     assert_eq!(v.forward(&randn(&[b, 4], 12)).unwrap().dims(), &[b]);
 
-    let p = n.prior.as_ref().unwrap();
-    let prior = PriorTransformer::new(&p.config, VarBuilder::from_tensors(w.prior.unwrap(), DType::F32, &dev)).unwrap();
-    assert_eq!(prior.forward(&randn(&[b, 16], 13), &steps, &randn(&[b, 4], 14)).unwrap().dims(), &[b, 16]);
+    let p = n.aux_denoiser.as_ref().unwrap();
+    let aux = AuxDenoiser::new(&p.config, VarBuilder::from_tensors(w.aux_denoiser.unwrap(), DType::F32, &dev)).unwrap();
+    assert_eq!(aux.forward(&randn(&[b, 16], 13), &steps, &randn(&[b, 4], 14)).unwrap().dims(), &[b, 16]);
 }
 
 #[test]
@@ -125,7 +125,7 @@ fn every_parameter_of_every_network_trains() {
         let zz = z.unsqueeze(1).unwrap().broadcast_as((b, h, 16)).unwrap().contiguous().unwrap();
         let a = skill.policy(&s_seq, &zz).unwrap().log_prob(&a_seq).unwrap().mean_all().unwrap();
         let s = skill.predict_future(&s0, &z).unwrap().log_prob(&target).unwrap().mean_all().unwrap();
-        let kl = post.kl(&skill.prior(&s0).unwrap()).unwrap().mean_all().unwrap();
+        let kl = post.kl(&skill.state_prior(&s0).unwrap()).unwrap().mean_all().unwrap();
         ((kl * 0.1).unwrap() - a - s).unwrap()
     });
 
@@ -152,10 +152,10 @@ fn every_parameter_of_every_network_trains() {
     assert_all_parameters_train("value", &vm, || (v.forward(&s0).unwrap() - &y).unwrap().sqr().unwrap().mean_all().unwrap());
 
     let vm = VarMap::new();
-    let p = &n.prior.as_ref().unwrap().config;
-    let prior = PriorTransformer::new(p, VarBuilder::from_varmap(&vm, DType::F32, &dev)).unwrap();
-    assert_all_parameters_train("prior transformer", &vm, || {
-        (prior.forward(&zt, &steps, &s0).unwrap() - &z0).unwrap().sqr().unwrap().mean_all().unwrap()
+    let p = &n.aux_denoiser.as_ref().unwrap().config;
+    let aux = AuxDenoiser::new(p, VarBuilder::from_varmap(&vm, DType::F32, &dev)).unwrap();
+    assert_all_parameters_train("auxiliary denoiser", &vm, || {
+        (aux.forward(&zt, &steps, &s0).unwrap() - &z0).unwrap().sqr().unwrap().mean_all().unwrap()
     });
 }
 

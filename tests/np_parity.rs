@@ -42,7 +42,7 @@ fn rust_network_outputs_match_the_committed_parity_fixture() {
     let z = input(&[3, 16], 4);
     let pol = b.skill.policy(&s, &z).unwrap();
     let fut = b.skill.predict_future(&s, &z).unwrap();
-    let prior = b.skill.prior(&s).unwrap();
+    let prior = b.skill.state_prior(&s).unwrap();
     let v = b.value.forward(&s).unwrap();
     let q = b.q.min_q(&s, &z).unwrap();
     let outputs = serde_json::json!({

@@ -96,11 +96,11 @@ fn tiny_config() -> TrainConfig {
     let m = &mut c.models;
     m.skill.hidden = 32;
     m.skill.gru_hidden = 16;
-    m.prior.d_model = 16;
-    m.prior.heads = 2;
-    m.prior.layers = 1;
-    m.prior.ffn = 32;
-    m.prior_steps = 20;
+    m.aux_denoiser.d_model = 16;
+    m.aux_denoiser.heads = 2;
+    m.aux_denoiser.layers = 1;
+    m.aux_denoiser.ffn = 32;
+    m.aux_denoiser_steps = 20;
     m.denoiser.widths = vec![32, 16];
     m.denoiser.time_embed = 32;
     m.denoiser.state_embed = 32;

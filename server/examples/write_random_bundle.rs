@@ -31,7 +31,7 @@ fn main() -> anyhow::Result<()> {
     let name =
         name.unwrap_or_else(|| dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or("random".into()));
     let mut spec = if tiny { RandomBundleSpec::tiny(&name) } else { RandomBundleSpec::paper_sized(&name) };
-    spec.with_prior = false;
+    spec.with_aux_denoiser = false;
     let manifest = write_random_bundle(&dir, &spec, seed)?;
     if let Some(v) = version {
         // Rewrite the version in place (the manifest's hashes cover the weight files only).

@@ -32,7 +32,7 @@ pub struct LoadedModel {
     pub manifest_sha256: String,
     /// The planner over the bundle's networks.
     pub planner: Arc<Planner>,
-    /// The provenance says the weights are random.
+    /// The manifest lists untrained (seeded-random) networks.
     pub random_weights: bool,
     /// Load time.
     pub loaded_at: SystemTime,
@@ -307,9 +307,7 @@ pub fn load_model(dir: &Path, warmup: bool) -> Result<LoadedModel, String> {
     let manifest_bytes =
         std::fs::read(dir.join(MANIFEST_FILE)).map_err(|e| format!("{}: {e}", dir.join(MANIFEST_FILE).display()))?;
     let bundle = Bundle::load(dir, &Device::Cpu).map_err(|e| e.to_string())?;
-    let p = &bundle.manifest.provenance;
-    let random_weights =
-        p.created_by.to_ascii_lowercase().contains("random") || p.notes.to_ascii_lowercase().contains("random weights");
+    let random_weights = bundle.manifest.has_untrained_networks();
     let planner = Arc::new(Planner::from_bundle(bundle).map_err(|e| format!("{}: {e}", dir.display()))?);
     if warmup {
         warm_up(&planner).map_err(|e| format!("{}: warm-up failed: {e}", dir.display()))?;

@@ -6,10 +6,18 @@ use serde::{Deserialize, Serialize};
 
 use crate::diffusion::{SamplerConfig, ScheduleConfig};
 use crate::error::BundleError;
-use crate::models::{DenoiserConfig, PriorTransformerConfig, QConfig, SkillConfig, ValueConfig};
+use crate::models::{DenoiserConfig, AuxDenoiserConfig, QConfig, SkillConfig, ValueConfig};
 
-/// The manifest format this build reads and writes.
-pub const FORMAT_VERSION: u32 = 1;
+/// The manifest format this build writes.
+///
+/// - 2: `networks.aux_denoiser` (format 1: `networks.prior`) and the typed `untrained_networks`.
+/// - 1: read and upgraded in memory on load (see [`Manifest::upgrade`]); nothing else changed, so
+///   a format-1 bundle's weights load as they are.
+pub const FORMAT_VERSION: u32 = 2;
+/// The oldest manifest format this build still reads.
+pub const OLDEST_READABLE_FORMAT: u32 = 1;
+/// The networks a manifest may name in `untrained_networks`.
+pub const NETWORK_NAMES: [&str; 5] = ["skill", "denoiser", "q", "value", "aux_denoiser"];
 /// File name of the manifest inside a bundle directory.
 pub const MANIFEST_FILE: &str = "manifest.json";
 
@@ -36,9 +44,10 @@ pub struct Networks {
     pub q: NetworkEntry<QConfig>,
     /// V.
     pub value: NetworkEntry<ValueConfig>,
-    /// The VAE's transformer diffusion prior (training only).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub prior: Option<NetworkEntry<PriorTransformerConfig>>,
+    /// The VAE's auxiliary transformer denoiser (loss L4; training only). Format 1 called it
+    /// `prior`.
+    #[serde(default, alias = "prior", skip_serializing_if = "Option::is_none")]
+    pub aux_denoiser: Option<NetworkEntry<AuxDenoiserConfig>>,
 }
 
 /// Default planner settings shipped with a bundle (per-episode options override them).
@@ -116,7 +125,8 @@ pub struct Provenance {
 /// The bundle manifest.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Manifest {
-    /// Format version; must equal [`FORMAT_VERSION`].
+    /// Format version: [`FORMAT_VERSION`], or an older readable one that [`Manifest::upgrade`]
+    /// brings up to it on load.
     pub format_version: u32,
     /// Model name (`[A-Za-z0-9._-]+`), e.g. `maze2d-umaze`.
     pub name: String,
@@ -149,6 +159,11 @@ pub struct Manifest {
     /// Provenance.
     #[serde(default)]
     pub provenance: Provenance,
+    /// Networks whose weights are seeded-random rather than trained (names from
+    /// [`NETWORK_NAMES`]); empty for a fully trained bundle. A server reports a bundle that lists
+    /// any as serving random weights.
+    #[serde(default)]
+    pub untrained_networks: Vec<String>,
 }
 
 /// Largest integer a network config may hold (a width, a layer count, an embedding size).
@@ -175,6 +190,29 @@ fn oversized(v: &serde_json::Value, at: &str) -> Option<(String, String)> {
 }
 
 impl Manifest {
+    /// Brings a manifest of an older readable format up to [`FORMAT_VERSION`] in memory. Format 1
+    /// had no `untrained_networks`: a bundle written by the random-bundle tool (its `created_by`
+    /// says `random weights`) lists every network; any other lists none. Other versions are left
+    /// for [`Manifest::validate`] to refuse.
+    pub fn upgrade(&mut self) {
+        if self.format_version == 1 {
+            if self.untrained_networks.is_empty() && self.provenance.created_by.to_ascii_lowercase().contains("random weights")
+            {
+                let mut names = vec!["skill", "denoiser", "q", "value"];
+                if self.networks.aux_denoiser.is_some() {
+                    names.push("aux_denoiser");
+                }
+                self.untrained_networks = names.into_iter().map(String::from).collect();
+            }
+            self.format_version = FORMAT_VERSION;
+        }
+    }
+
+    /// Whether any network's weights are seeded-random (untrained).
+    pub fn has_untrained_networks(&self) -> bool {
+        !self.untrained_networks.is_empty()
+    }
+
     /// Checks the manifest's internal consistency and that every network lists a SHA-256;
     /// `path` names the file in errors.
     pub fn validate(&self, path: &Path) -> Result<(), BundleError> {
@@ -186,8 +224,8 @@ impl Manifest {
             ("networks.q.sha256", &n.q.sha256),
             ("networks.value.sha256", &n.value.sha256),
         ];
-        if let Some(p) = &n.prior {
-            hashes.push(("networks.prior.sha256", &p.sha256));
+        if let Some(p) = &n.aux_denoiser {
+            hashes.push(("networks.aux_denoiser.sha256", &p.sha256));
         }
         for (field, h) in hashes {
             if h.len() != 64 || !h.chars().all(|c| c.is_ascii_hexdigit()) {
@@ -215,6 +253,9 @@ impl Manifest {
                 found: self.format_version,
                 supported: FORMAT_VERSION,
             });
+        }
+        if let Some(n) = self.untrained_networks.iter().find(|n| !NETWORK_NAMES.contains(&n.as_str())) {
+            return Err(bad("untrained_networks", format!("unknown network {n:?} (one of {NETWORK_NAMES:?})")));
         }
         if self.name.is_empty()
             || self.name.len() > 128
@@ -250,8 +291,8 @@ impl Manifest {
             ("networks.q.config", serde_json::to_value(&n.q.config)),
             ("networks.value.config", serde_json::to_value(&n.value.config)),
         ];
-        if let Some(p) = &n.prior {
-            configs.push(("networks.prior.config", serde_json::to_value(&p.config)));
+        if let Some(p) = &n.aux_denoiser {
+            configs.push(("networks.aux_denoiser.config", serde_json::to_value(&p.config)));
         }
         for (field, cfg) in configs {
             let cfg = cfg.map_err(|e| bad(field, e.to_string()))?;
@@ -259,9 +300,9 @@ impl Manifest {
                 return Err(bad(&format!("{field}{key}"), reason));
             }
         }
-        if let Some(p) = &n.prior {
+        if let Some(p) = &n.aux_denoiser {
             if p.config.obs_dim != self.obs_dim || p.config.latent_dim != self.latent_dim {
-                return Err(bad("networks.prior.config", "obs_dim/latent_dim disagree with the manifest".into()));
+                return Err(bad("networks.aux_denoiser.config", "obs_dim/latent_dim disagree with the manifest".into()));
             }
         }
         let mut files = vec![
@@ -270,8 +311,8 @@ impl Manifest {
             ("networks.q.file", &n.q.file),
             ("networks.value.file", &n.value.file),
         ];
-        if let Some(p) = &n.prior {
-            files.push(("networks.prior.file", &p.file));
+        if let Some(p) = &n.aux_denoiser {
+            files.push(("networks.aux_denoiser.file", &p.file));
         }
         for (i, (field, file)) in files.iter().enumerate() {
             let plain = !file.is_empty()

@@ -4,11 +4,12 @@
 //! maze2d-umaze/
 //!   manifest.json          format version, dims, network configs, schedule, planner defaults,
 //!                          normalisation, action bounds, dataset, provenance, SHA-256 per file
-//!   skill.safetensors      β-VAE: encoder, policy decoder, state decoder, state prior
+//!   skill.safetensors      β-VAE: encoder, policy decoder, state decoder, state prior (tensor
+//!                          prefix `prior.`)
 //!   denoiser.safetensors   latent diffusion U-Net
 //!   q.safetensors          twin Q (q1.*, q2.*)
 //!   value.safetensors      V
-//!   prior.safetensors      (optional) the VAE's transformer diffusion prior, training only
+//!   aux_denoiser.safetensors  (optional) the VAE's auxiliary transformer denoiser, training only
 //! ```
 //!
 //! [`Bundle::load`] verifies everything before building any network: the manifest's schema and
@@ -25,7 +26,7 @@ mod verify;
 pub use hash::sha256_hex;
 pub use load::Bundle;
 pub use manifest::{
-    DatasetInfo, FORMAT_VERSION, MANIFEST_FILE, Manifest, NetworkEntry, Networks, Normalization,
+    DatasetInfo, FORMAT_VERSION, MANIFEST_FILE, NETWORK_NAMES, OLDEST_READABLE_FORMAT, Manifest, NetworkEntry, Networks, Normalization,
     PlannerDefaults, Provenance,
 };
 pub use save::{BundleWeights, save_bundle};

@@ -9,7 +9,7 @@ use super::save::{BundleWeights, save_bundle};
 use crate::diffusion::{SamplerConfig, ScheduleConfig};
 use crate::error::BundleError;
 use crate::models::{
-    Denoiser, DenoiserConfig, PriorTransformer, PriorTransformerConfig, QConfig, SkillConfig, SkillModel, TwinQ,
+    Denoiser, DenoiserConfig, AuxDenoiser, AuxDenoiserConfig, QConfig, SkillConfig, SkillModel, TwinQ,
     ValueConfig, ValueNet,
 };
 use crate::nn::init::seeded_parameters;
@@ -29,19 +29,19 @@ pub struct RandomBundleSpec {
     pub diffusion_steps: usize,
     /// Use tiny widths (fast tests) instead of the paper's sizes.
     pub tiny: bool,
-    /// Include the transformer prior.
-    pub with_prior: bool,
+    /// Include the VAE's auxiliary transformer denoiser.
+    pub with_aux_denoiser: bool,
 }
 
 impl RandomBundleSpec {
     /// A tiny maze2d-shaped bundle (obs 4, act 2, H 30, T 50).
     pub fn tiny(name: &str) -> Self {
-        Self { name: name.into(), obs_dim: 4, act_dim: 2, horizon: 30, diffusion_steps: 50, tiny: true, with_prior: false }
+        Self { name: name.into(), obs_dim: 4, act_dim: 2, horizon: 30, diffusion_steps: 50, tiny: true, with_aux_denoiser: false }
     }
 
     /// A maze2d-shaped bundle with the default (paper) network sizes and T = 500.
     pub fn paper_sized(name: &str) -> Self {
-        Self { name: name.into(), obs_dim: 4, act_dim: 2, horizon: 30, diffusion_steps: 500, tiny: false, with_prior: true }
+        Self { name: name.into(), obs_dim: 4, act_dim: 2, horizon: 30, diffusion_steps: 500, tiny: false, with_aux_denoiser: true }
     }
 
     /// The manifest (without hashes) such a bundle gets.
@@ -51,7 +51,7 @@ impl RandomBundleSpec {
         let mut denoiser = DenoiserConfig { obs_dim: o, latent_dim: l, ..Default::default() };
         let mut q = QConfig { obs_dim: o, latent_dim: l, ..Default::default() };
         let mut value = ValueConfig { obs_dim: o, ..Default::default() };
-        let mut prior = PriorTransformerConfig { obs_dim: o, latent_dim: l, ..Default::default() };
+        let mut aux = AuxDenoiserConfig { obs_dim: o, latent_dim: l, ..Default::default() };
         if self.tiny {
             skill.hidden = 16;
             skill.gru_hidden = 8;
@@ -64,11 +64,11 @@ impl RandomBundleSpec {
             q.hidden = vec![16];
             value.state_embed = 16;
             value.hidden = vec![16];
-            prior.d_model = 16;
-            prior.heads = 2;
-            prior.layers = 1;
-            prior.ffn = 16;
-            prior.time_sinusoid_dim = 8;
+            aux.d_model = 16;
+            aux.heads = 2;
+            aux.layers = 1;
+            aux.ffn = 16;
+            aux.time_sinusoid_dim = 8;
         }
         
         
@@ -85,9 +85,9 @@ impl RandomBundleSpec {
                 denoiser: NetworkEntry { file: "denoiser.safetensors".into(), sha256: String::new(), config: denoiser },
                 q: NetworkEntry { file: "q.safetensors".into(), sha256: String::new(), config: q },
                 value: NetworkEntry { file: "value.safetensors".into(), sha256: String::new(), config: value },
-                prior: self
-                    .with_prior
-                    .then(|| NetworkEntry { file: "prior.safetensors".into(), sha256: String::new(), config: prior }),
+                aux_denoiser: self
+                    .with_aux_denoiser
+                    .then(|| NetworkEntry { file: "aux_denoiser.safetensors".into(), sha256: String::new(), config: aux }),
             },
             diffusion: ScheduleConfig { steps: self.diffusion_steps, ..Default::default() },
             planner: PlannerDefaults {
@@ -104,6 +104,13 @@ impl RandomBundleSpec {
                 notes: "random weights: for tests and benchmarks only, not a trained policy".into(),
                 ..Default::default()
             },
+            untrained_networks: {
+                let mut n = vec!["skill", "denoiser", "q", "value"];
+                if self.with_aux_denoiser {
+                    n.push("aux_denoiser");
+                }
+                n.into_iter().map(String::from).collect()
+            },
         }
     }
 }
@@ -117,8 +124,8 @@ pub fn random_weights(manifest: &Manifest, seed: u64) -> candle_core::Result<Bun
         denoiser: seeded_parameters(|vb| Denoiser::new(&n.denoiser.config, vb), seed ^ 1, &dev)?,
         q: seeded_parameters(|vb| TwinQ::new(&n.q.config, vb), seed ^ 2, &dev)?,
         value: seeded_parameters(|vb| ValueNet::new(&n.value.config, vb), seed ^ 3, &dev)?,
-        prior: match &n.prior {
-            Some(p) => Some(seeded_parameters(|vb| PriorTransformer::new(&p.config, vb), seed ^ 4, &dev)?),
+        aux_denoiser: match &n.aux_denoiser {
+            Some(p) => Some(seeded_parameters(|vb| AuxDenoiser::new(&p.config, vb), seed ^ 4, &dev)?),
             None => None,
         },
     })

@@ -20,8 +20,8 @@ pub struct BundleWeights {
     pub q: HashMap<String, Tensor>,
     /// V parameters.
     pub value: HashMap<String, Tensor>,
-    /// Transformer prior parameters, if the manifest lists the prior.
-    pub prior: Option<HashMap<String, Tensor>>,
+    /// The auxiliary transformer denoiser's parameters, if the manifest lists it.
+    pub aux_denoiser: Option<HashMap<String, Tensor>>,
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), BundleError> {
@@ -49,11 +49,11 @@ fn write_weights(dir: &Path, file: &str, tensors: &HashMap<String, Tensor>) -> R
 pub fn save_bundle(dir: &Path, manifest: &Manifest, weights: &BundleWeights) -> Result<Manifest, BundleError> {
     let mpath = dir.join(MANIFEST_FILE);
     manifest.validate_structure(&mpath)?;
-    if manifest.networks.prior.is_some() != weights.prior.is_some() {
+    if manifest.networks.aux_denoiser.is_some() != weights.aux_denoiser.is_some() {
         return Err(BundleError::Invalid {
             path: mpath,
-            field: "networks.prior".into(),
-            reason: "the manifest and the weights disagree on whether the prior is included".into(),
+            field: "networks.aux_denoiser".into(),
+            reason: "the manifest and the weights disagree on whether the auxiliary denoiser is included".into(),
         });
     }
     std::fs::create_dir_all(dir).map_err(|source| BundleError::Io { path: dir.to_path_buf(), source })?;
@@ -62,7 +62,7 @@ pub fn save_bundle(dir: &Path, manifest: &Manifest, weights: &BundleWeights) -> 
     m.networks.denoiser.sha256 = write_weights(dir, &m.networks.denoiser.file, &weights.denoiser)?;
     m.networks.q.sha256 = write_weights(dir, &m.networks.q.file, &weights.q)?;
     m.networks.value.sha256 = write_weights(dir, &m.networks.value.file, &weights.value)?;
-    if let (Some(entry), Some(w)) = (m.networks.prior.as_mut(), weights.prior.as_ref()) {
+    if let (Some(entry), Some(w)) = (m.networks.aux_denoiser.as_mut(), weights.aux_denoiser.as_ref()) {
         entry.sha256 = write_weights(dir, &entry.file, w)?;
     }
     let json = serde_json::to_vec_pretty(&m).map_err(|source| BundleError::Manifest { path: mpath.clone(), source })?;

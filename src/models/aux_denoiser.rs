@@ -1,4 +1,4 @@
-//! The transformer diffusion prior trained jointly with the β-VAE as its auxiliary loss L4
+//! The auxiliary denoiser: a transformer diffusion model trained jointly with the β-VAE as its auxiliary loss L4
 //! (paper Algorithm 3, Appendix A.1). It is a small denoiser over three tokens — the state, the
 //! noised latent and the diffusion step — read by pre-norm transformer blocks; the latent token's
 //! output predicts z_0. It is used only during VAE training; serving uses the U-Net
@@ -11,10 +11,10 @@ use serde::{Deserialize, Serialize};
 use crate::diffusion::Denoise;
 use crate::nn::{Activation, LayerNorm, sinusoidal_embedding};
 
-/// Configuration of the [`PriorTransformer`].
+/// Configuration of the [`AuxDenoiser`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
-pub struct PriorTransformerConfig {
+pub struct AuxDenoiserConfig {
     /// Observation width.
     pub obs_dim: usize,
     /// Latent width.
@@ -31,7 +31,7 @@ pub struct PriorTransformerConfig {
     pub time_sinusoid_dim: usize,
 }
 
-impl Default for PriorTransformerConfig {
+impl Default for AuxDenoiserConfig {
     fn default() -> Self {
         Self { obs_dim: 4, latent_dim: 16, d_model: 128, heads: 4, layers: 2, ffn: 256, time_sinusoid_dim: 128 }
     }
@@ -49,7 +49,7 @@ struct Block {
 }
 
 impl Block {
-    fn new(cfg: &PriorTransformerConfig, vb: VarBuilder) -> Result<Self> {
+    fn new(cfg: &AuxDenoiserConfig, vb: VarBuilder) -> Result<Self> {
         Ok(Self {
             norm1: LayerNorm::new(cfg.d_model, vb.pp("norm1"))?,
             qkv: linear(cfg.d_model, 3 * cfg.d_model, vb.pp("qkv"))?,
@@ -82,7 +82,7 @@ impl Block {
 
 /// Transformer z_0-predictor over the tokens [state, z_j, step].
 #[derive(Debug, Clone)]
-pub struct PriorTransformer {
+pub struct AuxDenoiser {
     state_tok: Linear,
     latent_tok: Linear,
     time_tok: Linear,
@@ -90,12 +90,12 @@ pub struct PriorTransformer {
     blocks: Vec<Block>,
     norm: LayerNorm,
     output: Linear,
-    cfg: PriorTransformerConfig,
+    cfg: AuxDenoiserConfig,
 }
 
-impl PriorTransformer {
+impl AuxDenoiser {
     /// Builds the network.
-    pub fn new(cfg: &PriorTransformerConfig, vb: VarBuilder) -> Result<Self> {
+    pub fn new(cfg: &AuxDenoiserConfig, vb: VarBuilder) -> Result<Self> {
         if cfg.heads == 0 || cfg.d_model % cfg.heads != 0 {
             candle_core::bail!("d_model {} is not divisible by heads {}", cfg.d_model, cfg.heads)
         }
@@ -131,7 +131,7 @@ impl PriorTransformer {
     }
 }
 
-impl Denoise for PriorTransformer {
+impl Denoise for AuxDenoiser {
     fn latent_dim(&self) -> usize {
         self.cfg.latent_dim
     }

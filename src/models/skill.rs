@@ -142,14 +142,15 @@ impl ConditionalGaussian {
 }
 
 /// The β-VAE skill model: encoder, policy decoder, state decoder and state prior.
-/// Parameter prefixes: `encoder.`, `policy.`, `state_decoder.`, `prior.`.
+/// Parameter prefixes: `encoder.`, `policy.`, `state_decoder.`, `prior.` (the state prior; the
+/// prefix predates the name and is kept so that every bundle's tensors keep their names).
 #[derive(Debug, Clone)]
 pub struct SkillModel {
     /// q(z | s, a).
     pub encoder: SkillEncoder,
     policy: ConditionalGaussian,
     state_decoder: ConditionalGaussian,
-    prior: ConditionalGaussian,
+    state_prior: ConditionalGaussian,
     cfg: SkillConfig,
 }
 
@@ -161,7 +162,7 @@ impl SkillModel {
             encoder: SkillEncoder::new(cfg, vb.pp("encoder"))?,
             policy: ConditionalGaussian::new(sz, cfg.act_dim, cfg, vb.pp("policy"))?,
             state_decoder: ConditionalGaussian::new(sz, cfg.obs_dim, cfg, vb.pp("state_decoder"))?,
-            prior: ConditionalGaussian::new(cfg.obs_dim, cfg.latent_dim, cfg, vb.pp("prior"))?,
+            state_prior: ConditionalGaussian::new(cfg.obs_dim, cfg.latent_dim, cfg, vb.pp("prior"))?,
             cfg: cfg.clone(),
         })
     }
@@ -195,11 +196,11 @@ impl SkillModel {
         self.state_decoder.forward(&Tensor::cat(&[states, z], D::Minus1)?)
     }
 
-    /// p(z | s_t).
+    /// The state prior p(z | s_t), the Gaussian the encoder's posterior is pulled toward (KL term).
     ///
     /// # Shapes
     /// `states`: (B, obs) → (B, latent).
-    pub fn prior(&self, states: &Tensor) -> Result<DiagGaussian> {
-        self.prior.forward(states)
+    pub fn state_prior(&self, states: &Tensor) -> Result<DiagGaussian> {
+        self.state_prior.forward(states)
     }
 }

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 use super::adam::AdamConfig;
 use crate::data::SplitMode;
 use crate::diffusion::{SamplerConfig, ScheduleConfig, Variance};
-use crate::models::{DenoiserConfig, PriorTransformerConfig, QConfig, SkillConfig, ValueConfig};
+use crate::models::{DenoiserConfig, AuxDenoiserConfig, QConfig, SkillConfig, ValueConfig};
 
 /// How trajectories are split before windowing (see [`crate::data::SplitMode`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -54,8 +54,9 @@ impl Default for DataConfig {
 pub struct ModelsConfig {
     /// β-VAE.
     pub skill: SkillConfig,
-    /// Transformer prior (VAE auxiliary loss L4).
-    pub prior: PriorTransformerConfig,
+    /// The VAE's auxiliary transformer denoiser (loss L4).
+    #[serde(alias = "prior")]
+    pub aux_denoiser: AuxDenoiserConfig,
     /// Latent denoiser.
     pub denoiser: DenoiserConfig,
     /// Twin Q.
@@ -64,8 +65,9 @@ pub struct ModelsConfig {
     pub value: ValueConfig,
     /// Latent diffusion schedule (paper: T = 500).
     pub schedule: ScheduleConfig,
-    /// Diffusion steps of the VAE's transformer prior (paper: 200).
-    pub prior_steps: usize,
+    /// Diffusion steps of the auxiliary denoiser (paper: 200).
+    #[serde(alias = "prior_steps")]
+    pub aux_denoiser_steps: usize,
 }
 
 /// Stage 1: β-VAE + transformer diffusion prior (Algorithm 3).
@@ -87,7 +89,8 @@ pub struct VaeStage {
     /// Feed the state decoder a detached z (LDCQ), so its loss does not shape the encoder.
     pub detach_state_decoder: bool,
     /// Train the prior on a detached z (LDCQ) instead of letting L4 reach the encoder.
-    pub prior_detach_z: bool,
+    #[serde(alias = "prior_detach_z")]
+    pub aux_detach_z: bool,
     /// Validation every this many steps.
     pub eval_every: u64,
     /// Checkpoint every this many steps.
@@ -104,7 +107,7 @@ impl Default for VaeStage {
             beta: 0.1,
             min_snr_gamma: 5.0,
             detach_state_decoder: true,
-            prior_detach_z: true,
+            aux_detach_z: true,
             eval_every: 500,
             checkpoint_every: 2000,
         }
@@ -311,7 +314,7 @@ impl Default for TrainConfig {
 impl TrainConfig {
     /// The paper's hyper-parameters (Appendix A).
     pub fn paper() -> Self {
-        let mut models = ModelsConfig { prior_steps: 200, ..Default::default() };
+        let mut models = ModelsConfig { aux_denoiser_steps: 200, ..Default::default() };
         models.schedule.steps = 500;
         Self {
             name: "diar".into(),
@@ -418,8 +421,8 @@ impl TrainConfig {
         m.skill.obs_dim = obs_dim;
         m.skill.act_dim = act_dim;
         m.skill.horizon = self.data.horizon;
-        m.prior.obs_dim = obs_dim;
-        m.prior.latent_dim = l;
+        m.aux_denoiser.obs_dim = obs_dim;
+        m.aux_denoiser.latent_dim = l;
         m.denoiser.obs_dim = obs_dim;
         m.denoiser.latent_dim = l;
         m.q.obs_dim = obs_dim;

@@ -1,6 +1,6 @@
 //! Training: the paper's three stages, each resumable, producing a servable bundle.
 //!
-//! 1. [`vae`] — β-VAE skill model + transformer diffusion prior (Algorithm 3);
+//! 1. [`vae`] — β-VAE skill model + auxiliary transformer denoiser (Algorithm 3);
 //! 2. [`diffusion`] — latent diffusion model on encoded segments (Algorithm 4);
 //! 3. [`qv`] — twin Q and V with a prioritised replay buffer (Algorithm 1).
 //!
@@ -164,7 +164,7 @@ fn write_bundle(
             denoiser: NetworkEntry { file: entry("denoiser.safetensors").0, sha256: String::new(), config: m.denoiser.clone() },
             q: NetworkEntry { file: entry("q.safetensors").0, sha256: String::new(), config: m.q.clone() },
             value: NetworkEntry { file: entry("value.safetensors").0, sha256: String::new(), config: m.value.clone() },
-            prior: None,
+            aux_denoiser: None,
         },
         diffusion: m.schedule.clone(),
         planner: cfg.planner.clone(),
@@ -177,6 +177,7 @@ fn write_bundle(
         action_high: a_hi,
         dataset: DatasetInfo { name: dataset_name.to_string(), transitions: data.len() as u64, sha256: None },
         provenance: Provenance::default(),
+        untrained_networks: Vec::new(),
     };
     let mut w: BundleWeights = random_weights(&manifest, cfg.seed)?;
     let weights_dir = run.root().join("weights");
@@ -188,6 +189,8 @@ fn write_bundle(
             complete.push(name);
         }
     }
+    manifest.untrained_networks =
+        ["skill", "denoiser", "q", "value"].into_iter().filter(|n| !complete.contains(n)).map(String::from).collect();
     let stages_done: Vec<&str> = ["vae", "diffusion", "qv"].into_iter().filter(|s| summary.get(*s).is_some()).collect();
     manifest.provenance = Provenance {
         created_by: format!("diar train {}", env!("CARGO_PKG_VERSION")),

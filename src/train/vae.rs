@@ -19,14 +19,14 @@ use super::{StageOutcome, TrainConfig};
 use crate::data::{SegmentIndex, SegmentTensors, Statistics};
 use crate::diffusion::{Schedule, ScheduleConfig};
 use crate::error::Result;
-use crate::models::{PriorTransformer, SkillModel};
+use crate::models::{AuxDenoiser, SkillModel};
 use crate::nn::init::{reseed_varmap, varmap_tensors};
 
 const STAGE: &str = "vae";
 
 struct Nets {
     skill: SkillModel,
-    prior: PriorTransformer,
+    prior: AuxDenoiser,
     skill_vm: VarMap,
     prior_vm: VarMap,
     prior_schedule: Schedule,
@@ -49,10 +49,10 @@ fn losses(n: &Nets, cfg: &TrainConfig, b: &SegmentTensors, rng: &mut ChaCha8Rng,
     let z = post.sample_with(&randn(&[bsz, latent], rng, dev)?)?;
     let zz = z.unsqueeze(1)?.broadcast_as((bsz, h, latent))?.contiguous()?;
     let action_nll = n.skill.policy(&b.states, &zz)?.log_prob(&b.actions)?.mean_all()?.neg()?;
-    let kl = (post.kl(&n.skill.prior(&b.s0)?)?.mean_all()? / h as f64)?;
+    let kl = (post.kl(&n.skill.state_prior(&b.s0)?)?.mean_all()? / h as f64)?;
     let z_dec = if c.detach_state_decoder { z.detach() } else { z.clone() };
     let state_nll = (n.skill.predict_future(&b.s0, &z_dec)?.log_prob(&b.next_state)?.mean_all()?.neg()? / h as f64)?;
-    let z_prior = if c.prior_detach_z { z.detach() } else { z.clone() };
+    let z_prior = if c.aux_detach_z { z.detach() } else { z.clone() };
     let js = sample_steps(bsz, n.prior_schedule.steps(), rng);
     let zj = n.prior_schedule.add_noise(&z_prior, &randn(&[bsz, latent], rng, dev)?, &js)?;
     let steps = Tensor::from_vec(js.iter().map(|&j| j as f32).collect::<Vec<_>>(), bsz, dev)?;
@@ -79,10 +79,10 @@ pub fn train(
     let skill_vm = VarMap::new();
     let prior_vm = VarMap::new();
     let skill = SkillModel::new(&m.skill, VarBuilder::from_varmap(&skill_vm, DType::F32, &dev))?;
-    let prior = PriorTransformer::new(&m.prior, VarBuilder::from_varmap(&prior_vm, DType::F32, &dev))?;
+    let prior = AuxDenoiser::new(&m.aux_denoiser, VarBuilder::from_varmap(&prior_vm, DType::F32, &dev))?;
     reseed_varmap(&skill_vm, |vb| SkillModel::new(&m.skill, vb), cfg.seed)?;
-    reseed_varmap(&prior_vm, |vb| PriorTransformer::new(&m.prior, vb), cfg.seed ^ 0x51)?;
-    let prior_schedule = Schedule::new(&ScheduleConfig { steps: m.prior_steps, ..m.schedule.clone() })?;
+    reseed_varmap(&prior_vm, |vb| AuxDenoiser::new(&m.aux_denoiser, vb), cfg.seed ^ 0x51)?;
+    let prior_schedule = Schedule::new(&ScheduleConfig { steps: m.aux_denoiser_steps, ..m.schedule.clone() })?;
     let nets = Nets { skill, prior, skill_vm, prior_vm, prior_schedule };
     // One optimiser over both networks (the paper trains θ and the prior jointly).
     let joint = VarMap::new();
