@@ -1,9 +1,45 @@
+import warnings
+
+import gymnasium
 import numpy as np
 import pytest
+from gymnasium.utils.env_checker import check_env
 
+from diar_sim import env_id, register_envs
 from diar_sim.controller import WaypointController
-from diar_sim.envs import make_eval_env, normalized_score, reference_score
-from diar_sim.mazes import get_maze
+from diar_sim.envs import Maze2dEvalEnv, make_eval_env, normalized_score, reference_score
+from diar_sim.mazes import MAZES, get_maze
+
+
+@pytest.mark.parametrize("maze", sorted(MAZES))
+def test_registered_env_passes_gymnasiums_checker(maze):
+    """gymnasium.make works on the id registered at import, wraps D4RL's horizon in a TimeLimit,
+    and the env passes check_env. The only warnings allowed are those about the unbounded Box
+    (D4RL's observation space is unbounded too; velocities are clipped to ±5 before a step, not
+    after it, so no finite bound holds)."""
+    eid = env_id(maze)
+    assert eid == f"diar_sim/maze2d-{maze}-v1" and eid in register_envs() and eid in gymnasium.registry
+    env = gymnasium.make(eid)
+    assert env.spec.max_episode_steps == get_maze(maze).horizon
+    assert isinstance(env.unwrapped, Maze2dEvalEnv) and env.unwrapped.maze == maze
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped, skip_render_check=True)
+    assert all("infinity" in str(w.message) for w in caught), [str(w.message) for w in caught]
+    env.close()
+
+
+def test_seeding_matches_numpy_default_rng():
+    """reset(seed=s) draws the start state from np.random.default_rng(s), the generator the env
+    used before it seeded through gymnasium: evaluations with the same seeds keep their starts."""
+    spec = get_maze("large")
+    env = make_eval_env("large", seed=0)
+    for seed in (0, 7, 2**32 - 1):
+        rng = np.random.default_rng(seed)
+        cell = np.array(spec.free_cells, dtype=np.float64)[rng.integers(len(spec.free_cells))]
+        q, v = cell + rng.uniform(-0.1, 0.1, size=2), rng.normal(0.0, 0.1, size=2)
+        obs, _ = env.reset(seed=seed)
+        np.testing.assert_array_equal(obs, np.concatenate([spec.d4rl_to_xy(q), spec.d4rl_vel_to_xy(v)]))
 
 
 def test_episode_length_no_termination_and_reward():
@@ -18,14 +54,12 @@ def test_episode_length_no_termination_and_reward():
         n += 1
         assert terminated is False
         # reward on the post-step observation, radius 0.5 around the fixed goal
-        assert r == float(np.linalg.norm(obs[:2] - env.goal) <= 0.5)
+        assert r == float(np.linalg.norm(obs[:2] - env.unwrapped.goal) <= 0.5)
         ret += r
     assert n == 300
-    with pytest.raises(RuntimeError):
-        env.step(np.zeros(2))
     for maze, horizon in (("medium", 600), ("large", 800)):
         e = make_eval_env(maze, seed=0)
-        assert e.horizon == horizon
+        assert e.unwrapped.horizon == horizon == e.spec.max_episode_steps
         e.reset()
         steps = 0
         while True:
@@ -38,7 +72,7 @@ def test_episode_length_no_termination_and_reward():
 
 
 def test_goal_stays_and_reward_continues_at_goal():
-    env = make_eval_env("umaze", seed=0)
+    env = make_eval_env("umaze", seed=0).unwrapped  # the bare env: no TimeLimit
     spec = get_maze("umaze")
     obs, _ = env.reset(options={"reset_cell": spec.goal_cell})
     assert np.linalg.norm(obs[:2] - env.goal) <= 0.15
@@ -75,7 +109,7 @@ def test_normalized_score():
     assert normalized_score("large", 6.7) == pytest.approx(0.0)
     assert normalized_score("large", 140.345) == pytest.approx(50.0)
     assert normalized_score("umaze", 0.0) == pytest.approx(100 * -23.85 / (161.86 - 23.85))
-    assert make_eval_env("umaze").get_normalized_score(161.86) == pytest.approx(1.0)
+    assert make_eval_env("umaze").unwrapped.get_normalized_score(161.86) == pytest.approx(1.0)
 
 
 @pytest.mark.parametrize("maze,episodes", [("umaze", 20), ("medium", 5), ("large", 5)])
@@ -89,7 +123,7 @@ def test_controller_reaches_goal(maze, episodes):
         hit = False
         trunc = False
         while not trunc:
-            a, _ = ctrl.get_action(obs[:2], obs[2:], env.goal)
+            a, _ = ctrl.get_action(obs[:2], obs[2:], env.unwrapped.goal)
             obs, r, _, trunc, _ = env.step(a)
             hit |= r > 0
         reached += hit

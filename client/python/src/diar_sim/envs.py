@@ -5,10 +5,13 @@ registered ``max_episode_steps``, expressed in the PointMaze frame of ``diar_sim
 
 * fixed goal: D4RL's 'G' point (see ``MazeSpec.eval_goal_xy``), no noise;
 * reset: a uniformly random free cell (goal cell included), D4RL point + U(-0.1, 0.1) per axis,
-  velocity N(0, 0.1^2) per axis;
+  velocity N(0, 0.1^2) per axis, all drawn from the env's ``np_random`` (seeded by
+  ``reset(seed=...)`` or by the constructor's ``seed``);
 * step: the action is clipped to [-1, 1], velocity clipped to [-5, 5], one 0.01 s MuJoCo step;
   reward = 1.0 iff ``||pos - goal|| <= 0.5`` on the **post-step** observation (as D4RL's env);
-* never terminates; ``truncated`` becomes True at step 300 / 600 / 800;
+* never terminates; the ``TimeLimit`` of the gymnasium registration (:mod:`diar_sim.registration`,
+  ``gymnasium.make("diar_sim/maze2d-umaze-v1")`` or :func:`make_eval_env`) sets ``truncated``
+  at step 300 / 600 / 800, as D4RL's registration did (the bare class never truncates);
 * score = sum of rewards over the whole episode, normalised with D4RL's reference scores.
 
 Observations are float64 ``[x, y, vx, vy]``, the same frame as the generated datasets.
@@ -24,6 +27,7 @@ from gymnasium import spaces
 
 from .controller import WaypointController
 from .mazes import REWARD_THRESHOLD, MazeSpec, get_maze, make_pointmaze, set_ball_state, set_marker
+from .registration import env_id
 
 
 def normalized_score(maze: str, ret: float) -> float:
@@ -33,7 +37,12 @@ def normalized_score(maze: str, ret: float) -> float:
 
 
 class Maze2dEvalEnv(gym.Env):
-    """Gymnasium env with D4RL maze2d-*-v1 evaluation semantics (see module doc)."""
+    """Gymnasium env with D4RL maze2d-*-v1 evaluation semantics (see module doc).
+
+    ``seed`` seeds ``np_random`` at construction (what an unseeded ``reset()`` draws from), the
+    same generator ``reset(seed=seed)`` would make; ``reset(seed=...)`` re-seeds it. Make it with
+    :func:`make_eval_env` or ``gymnasium.make`` to get the episode's ``TimeLimit``.
+    """
 
     metadata = {"render_modes": []}
 
@@ -50,9 +59,9 @@ class Maze2dEvalEnv(gym.Env):
         self._sim = make_pointmaze(spec, seed=seed)
         set_marker(self._sim, self.goal)
         self._free = np.array(spec.free_cells, dtype=np.float64)
-        self._rng = np.random.default_rng(seed)
+        # gymnasium's seeding (SeedSequence(seed) -> PCG64): the stream of np.random.default_rng(seed).
+        gym.Env.reset(self, seed=seed)
         self._t = 0
-        self._needs_reset = True
 
     @property
     def sim(self):
@@ -68,41 +77,43 @@ class Maze2dEvalEnv(gym.Env):
         return {"distance": dist, "success": dist <= self.reward_threshold, "t": self._t}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Ball at a random free cell's D4RL point (or ``options["reset_cell"]``, a (row, col)
+        cell), see the module doc. Returns (obs (4,) float64, info)."""
         super().reset(seed=seed)
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
-        spec = self.spec_
+        rng, spec = self.np_random, self.spec_
         if options and "reset_cell" in options:
             cell = np.asarray(options["reset_cell"], dtype=np.float64)
         else:
-            cell = self._free[self._rng.integers(len(self._free))]
-        q = cell + self._rng.uniform(-0.1, 0.1, size=2)
-        v = self._rng.normal(0.0, 0.1, size=2)
+            cell = self._free[rng.integers(len(self._free))]
+        q = cell + rng.uniform(-0.1, 0.1, size=2)
+        v = rng.normal(0.0, 0.1, size=2)
         set_ball_state(self._sim, spec.d4rl_to_xy(q), spec.d4rl_vel_to_xy(v))
         self._t = 0
-        self._needs_reset = False
         obs = self._obs()
         return obs, self._info(obs)
 
     def step(self, action):
-        if self._needs_reset:
-            raise RuntimeError("call reset() first (the episode ended or never started)")
+        """One 0.01 s step with ``action`` (2,) in [-1, 1]. Never terminates nor truncates (the
+        registration's ``TimeLimit`` does). Returns (obs, reward 0/1, False, False, info)."""
         obs = self._sim.point_env.step(np.asarray(action, dtype=np.float64))[0].astype(np.float64)
         self._t += 1
         info = self._info(obs)
         reward = 1.0 if info["success"] else 0.0
-        truncated = self._t >= self.horizon
-        if truncated:
-            self._needs_reset = True
-        return obs, reward, False, truncated, info
+        return obs, reward, False, False, info
+
+    def close(self) -> None:
+        """Frees the PointMaze simulator (its MuJoCo renderer, if one was opened)."""
+        self._sim.close()
 
     def get_normalized_score(self, ret: float) -> float:
         """D4RL's ``get_normalized_score`` (a fraction, not percent)."""
         return (ret - self.ref_min_score) / (self.ref_max_score - self.ref_min_score)
 
 
-def make_eval_env(maze: str, seed: int | None = 0) -> Maze2dEvalEnv:
-    return Maze2dEvalEnv(maze, seed=seed)
+def make_eval_env(maze: str, seed: int | None = 0) -> gym.Env:
+    """``gymnasium.make`` of the maze's registered id (``TimeLimit`` of D4RL's horizon included),
+    its ``np_random`` seeded with ``seed``. The :class:`Maze2dEvalEnv` is ``env.unwrapped``."""
+    return gym.make(env_id(maze), seed=seed)
 
 
 def reference_score(maze: str, episodes: int = 100, seed: int = 0, policy: str = "controller",
@@ -129,7 +140,7 @@ def reference_score(maze: str, episodes: int = 100, seed: int = 0, policy: str =
         ret, truncated = 0.0, False
         while not truncated:
             if policy == "controller":
-                a, _ = ctrl.get_action(obs[:2], obs[2:], env.goal)
+                a, _ = ctrl.get_action(obs[:2], obs[2:], env.unwrapped.goal)
             elif policy == "random":
                 a = rng.uniform(-1.0, 1.0, size=2)
             else:
