@@ -3,7 +3,9 @@
 The binary is ``$DIAR_SERVER_BIN``, else ``target/release/diar-server`` under the repository
 root. Its model directory is a temporary copy of ``tests/fixtures/bundles/tiny`` (or, if the
 fixture is missing, a tiny bundle written by the ``write_random_bundle`` example when that is
-built). Tests skip with a message when the binary or a bundle is missing.
+built). Tests skip with a message when the binary, a bundle or grpcio is missing, and fail
+instead when ``DIAR_REQUIRE_SERVER=1`` is set (CI sets it, so a missing binary cannot pass
+silently): see :func:`missing` and :func:`need_module`.
 
 One server is shared by every test module of the process (:func:`shared_server`), so no
 conftest.py is needed; :func:`start_server` starts extra ones (e.g. with ``--auth-token``).
@@ -12,6 +14,7 @@ conftest.py is needed; :func:`start_server` starts extra ones (e.g. with ``--aut
 from __future__ import annotations
 
 import atexit
+import importlib
 import os
 import shutil
 import socket
@@ -26,12 +29,32 @@ REPO = Path(__file__).resolve().parents[3]
 FIXTURE = REPO / "tests" / "fixtures" / "bundles" / "tiny"
 WRITER = REPO / "target" / "release" / "examples" / "write_random_bundle"
 
+#: Set to 1 to make every test that needs the server fail, not skip, when something is missing.
+REQUIRE_ENV = "DIAR_REQUIRE_SERVER"
+
+
+def missing(reason: str):
+    """Skips the calling test (or module) for ``reason``; fails it when ``$DIAR_REQUIRE_SERVER``
+    is ``1``. Never returns."""
+    if os.environ.get(REQUIRE_ENV) == "1":
+        pytest.fail(f"{reason} [{REQUIRE_ENV}=1: the server tests must run, not skip]", pytrace=False)
+    pytest.skip(reason, allow_module_level=True)
+
+
+def need_module(name: str, reason: str):
+    """``pytest.importorskip`` that fails under ``DIAR_REQUIRE_SERVER=1`` (see :func:`missing`)."""
+    try:
+        return importlib.import_module(name)
+    except ImportError:
+        missing(reason)
+
 
 def server_bin() -> Path:
     return Path(os.environ.get("DIAR_SERVER_BIN") or REPO / "target" / "release" / "diar-server")
 
 
-def _free_port() -> int:
+def free_port() -> int:
+    """A loopback TCP port that was free a moment ago."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -46,8 +69,8 @@ def _models_dir() -> Path:
                        check=True, capture_output=True, timeout=60)
     else:
         shutil.rmtree(d, ignore_errors=True)
-        pytest.skip(f"no test bundle: neither {FIXTURE} nor {WRITER} exists "
-                    "(cargo build --release -p diar-server --example write_random_bundle)")
+        missing(f"no test bundle: neither {FIXTURE} nor {WRITER} exists "
+                "(cargo build --release -p diar-server --example write_random_bundle)")
     return d
 
 
@@ -70,14 +93,14 @@ def start_server(*extra_args: str) -> Server:
     """Starts ``diar-server`` on a free loopback port and waits until it is SERVING."""
     binary = server_bin()
     if not binary.is_file():
-        pytest.skip(f"diar-server binary not found at {binary} "
-                    "(cargo build --release -p diar-server, or set DIAR_SERVER_BIN)")
+        missing(f"diar-server binary not found at {binary} "
+                "(cargo build --release -p diar-server, or set DIAR_SERVER_BIN)")
     from diar_sim.client import DiarClient
 
     models = _models_dir()
     last_err = None
-    for _ in range(3):  # a port taken between _free_port and bind: try another
-        addr = f"127.0.0.1:{_free_port()}"
+    for _ in range(3):  # a port taken between free_port and bind: try another
+        addr = f"127.0.0.1:{free_port()}"
         log = models / "server.log"
         with open(log, "wb") as out:
             proc = subprocess.Popen(

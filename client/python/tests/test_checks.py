@@ -48,8 +48,9 @@ def test_path_distances_and_rank_correlation():
 def test_sampler_check_compares_served_samplers(dataset):
     """The sampler check against a real server on the tiny bundle: one row per sampler, every
     statistic finite, distances positive, progress within what H steps can cover."""
-    pytest.importorskip("grpc", reason="grpcio is not installed (pip install 'diar-sim[client]')")
     import client_harness
+
+    client_harness.need_module("grpc", "grpcio is not installed (pip install 'diar-sim[client]')")
     from diar_sim.checks import sampler_check
 
     srv = client_harness.shared_server()
@@ -71,8 +72,9 @@ def test_hold_check_executes_every_candidate(dataset):
     at least the Q-chosen skill and at least their mean, every rate lies in [0, 1], the numpy state
     decoder agrees with the served ŝ_{t+H}, and the data's own rate comes from states inside the
     radius."""
-    pytest.importorskip("grpc", reason="grpcio is not installed (pip install 'diar-sim[client]')")
     import client_harness
+
+    client_harness.need_module("grpc", "grpcio is not installed (pip install 'diar-sim[client]')")
     from diar_sim.checks import hold_check
 
     srv = client_harness.shared_server()

@@ -2,11 +2,10 @@
 
 import time
 
+import client_harness
 import pytest
 
-grpc = pytest.importorskip("grpc", reason="grpcio is not installed (pip install 'diar-sim[client]')")
-
-import client_harness  # noqa: E402
+grpc = client_harness.need_module("grpc", "grpcio is not installed (pip install 'diar-sim[client]')")
 from diar_sim import client as dc  # noqa: E402
 
 OBS = [0.1, -0.2, 0.3, 0.05]
@@ -114,7 +113,7 @@ def test_step_index_replays_and_rejects_gaps(client):
 
 
 def test_unavailable_is_retried_with_backoff_then_raised():
-    port = client_harness._free_port()  # nothing listens there
+    port = client_harness.free_port()  # nothing listens there
     c = dc.DiarClient(f"127.0.0.1:{port}", deadline=2.0, retries=3, backoff=0.05, max_backoff=0.2)
     t0 = time.monotonic()
     with pytest.raises(dc.Unavailable) as ei:

@@ -4,11 +4,10 @@ import json
 import subprocess
 import sys
 
+import client_harness
 import pytest
 
-pytest.importorskip("grpc", reason="grpcio is not installed (pip install 'diar-sim[client]')")
-
-import client_harness  # noqa: E402
+client_harness.need_module("grpc", "grpcio is not installed (pip install 'diar-sim[client]')")
 from diar_sim import evaluate  # noqa: E402
 
 
@@ -121,7 +120,7 @@ def test_shards_merge_into_the_unsplit_evaluation(tmp_path):
 
 
 def test_unreachable_server_fails_cleanly(tmp_path):
-    port = client_harness._free_port()
+    port = client_harness.free_port()
     p = subprocess.run([sys.executable, "-m", "diar_sim.evaluate", "--server", f"127.0.0.1:{port}", "--env",
                         "maze2d-umaze", "--out", str(tmp_path / "x.json"), "--wait", "0.5", "--quiet"],
                        capture_output=True, text=True, timeout=60)

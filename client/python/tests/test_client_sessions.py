@@ -1,11 +1,10 @@
 """PolicySession (unary, stream, batch) and the gymnasium agents against a real diar-server."""
 
 import numpy as np
+import client_harness
 import pytest
 
-pytest.importorskip("grpc", reason="grpcio is not installed (pip install 'diar-sim[client]')")
-
-import client_harness  # noqa: E402
+client_harness.need_module("grpc", "grpcio is not installed (pip install 'diar-sim[client]')")
 from diar_sim import client as dc  # noqa: E402
 from diar_sim.agent import DiarAgent, VectorDiarAgent  # noqa: E402
 from diar_sim.envs import make_eval_env  # noqa: E402

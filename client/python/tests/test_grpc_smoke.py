@@ -1,7 +1,8 @@
 """Smoke test of the real ``diar-server`` binary through grpcio.
 
 Needs ``DIAR_SERVER_BIN`` (the path of a built ``diar-server``, e.g.
-``DIAR_SERVER_BIN=target/release/diar-server``); skipped without it. The stubs are generated at
+``DIAR_SERVER_BIN=target/release/diar-server``); skipped without it, failed without it under
+``DIAR_REQUIRE_SERVER=1`` (see ``client_harness.missing``). The stubs are generated at
 test time with grpcio-tools from the repository's ``proto/`` into a temporary directory, so the
 test checks the proto as it is, not a committed copy. The server runs on free loopback ports
 over a copy of the tiny fixture bundle ``tests/fixtures/bundles/tiny``.
@@ -13,28 +14,21 @@ import importlib
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
 import urllib.request
 from pathlib import Path
 
+import client_harness
 import pytest
+from client_harness import FIXTURE, REPO, free_port, missing
 
-grpc = pytest.importorskip("grpc", reason="grpcio is not installed (pip install -e 'client/python[test]')")
-grpc_tools = pytest.importorskip("grpc_tools", reason="grpcio-tools is not installed")
+grpc = client_harness.need_module("grpc", "grpcio is not installed (pip install -e 'client/python[test]')")
+grpc_tools = client_harness.need_module("grpc_tools", "grpcio-tools is not installed")
 
-REPO = Path(__file__).resolve().parents[3]
 PROTO = REPO / "proto"
-FIXTURE = REPO / "tests" / "fixtures" / "bundles" / "tiny"
 OBS = [0.1, -0.2, 0.3, 0.05]
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _stubs(out: Path):
@@ -70,15 +64,15 @@ SERVING, NOT_SERVING = 1, 2
 def server(tmp_path):
     binary = os.environ.get("DIAR_SERVER_BIN")
     if not binary:
-        pytest.skip("DIAR_SERVER_BIN is not set (build with `cargo build --release -p diar-server` "
-                    "and set DIAR_SERVER_BIN=target/release/diar-server)")
+        missing("DIAR_SERVER_BIN is not set (build with `cargo build --release -p diar-server` "
+                "and set DIAR_SERVER_BIN=target/release/diar-server)")
     if not Path(binary).is_file():
-        pytest.skip(f"DIAR_SERVER_BIN={binary} does not exist")
+        missing(f"DIAR_SERVER_BIN={binary} does not exist")
     if not (FIXTURE / "manifest.json").is_file():
-        pytest.skip(f"fixture bundle {FIXTURE} is missing")
+        missing(f"fixture bundle {FIXTURE} is missing")
     models = tmp_path / "models"
     shutil.copytree(FIXTURE, models / "tiny")
-    port, metrics_port = _free_port(), _free_port()
+    port, metrics_port = free_port(), free_port()
     log = (tmp_path / "server.log").open("w+")
     env = dict(os.environ, RAYON_NUM_THREADS="1")
     for k in [k for k in env if k.startswith("DIAR_") and k != "DIAR_SERVER_BIN"]:
