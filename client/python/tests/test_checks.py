@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from diar_sim.checks import _cell_distances, _spearman, skill_replay, value_map
+from diar_sim.checks import cell_distances, loss_curves, spearman, skill_replay, value_map
 from diar_sim.generate import generate
 from diar_sim.mazes import get_maze
 
@@ -37,12 +37,29 @@ def test_value_map_draws_a_png(tmp_path):
     assert -1.0 <= r["spearman_v_vs_negative_path_distance"] <= 1.0
 
 
+def test_loss_curves_run_diar_plot_and_copy_its_pngs(tmp_path):
+    """loss-curves draws nothing itself: it runs `diar plot RUN_DIR` (here a stand-in that writes
+    what the Rust CLI writes and prints its lines) and copies the PNGs it names."""
+    run = tmp_path / "run"
+    fake = tmp_path / "diar"
+    fake.write_text('#!/bin/sh\n[ "$1" = plot ] || exit 2\nmkdir -p "$2/plots"\n'
+                    'for s in vae qv; do printf "PNG-$s" > "$2/plots/$s.png"; echo "$2/plots/$s.png: 3 panels"; done\n')
+    fake.chmod(0o755)
+    drawn = loss_curves(str(run), diar_bin=str(fake))
+    assert drawn == {s: f"{run}/plots/{s}.png" for s in ("vae", "qv")}
+    copied = loss_curves(str(run), str(tmp_path / "out"), diar_bin=str(fake))
+    assert {s: open(p).read() for s, p in copied.items()} == {"vae": "PNG-vae", "qv": "PNG-qv"}
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["loss_qv.png", "loss_vae.png"]
+    with pytest.raises(FileNotFoundError):
+        loss_curves(str(run), diar_bin=str(tmp_path / "missing"))
+
+
 def test_path_distances_and_rank_correlation():
     grid = get_maze("umaze").grid
-    d = _cell_distances(grid, (1, 1))
+    d = cell_distances(grid, (1, 1))
     assert d[1, 1] == 0 and d[1, 2] == 1 and np.isinf(d[0, 0])
     assert d[3, 1] == 6  # around the U: (1,1)→(1,3)→(3,3)→(3,1)
-    assert _spearman(np.array([1.0, 2.0, 3.0]), np.array([10.0, 20.0, 30.0])) == pytest.approx(1.0)
+    assert spearman(np.array([1.0, 2.0, 3.0]), np.array([10.0, 20.0, 30.0])) == pytest.approx(1.0)
 
 
 def test_sampler_check_compares_served_samplers(dataset):
@@ -98,12 +115,12 @@ def test_hold_check_executes_every_candidate(dataset):
     assert ddpm["sampler"] == "ddpm:1" and ddpm["sets"]["at_rest"]["states"] == 2
 
 
-def test_spearman_with_ties_uses_average_ranks():
-    from diar_sim.checks import _average_ranks, _spearman_with_ties
+def test_spearman_with_ties_usesaverage_ranks():
+    from diar_sim.checks import average_ranks, spearman_with_ties
 
-    assert list(_average_ranks(np.array([3.0, 1.0, 1.0, 2.0]))) == [3.0, 0.5, 0.5, 2.0]
+    assert list(average_ranks(np.array([3.0, 1.0, 1.0, 2.0]))) == [3.0, 0.5, 0.5, 2.0]
     # x = 1..4 against y = (0, 0, 0, 1): average ranks (1, 1, 1, 3) → r = sqrt(3/5).
-    assert _spearman_with_ties(np.array([1.0, 2.0, 3.0, 4.0]), np.array([0.0, 0.0, 0.0, 1.0])) == pytest.approx(
+    assert spearman_with_ties(np.array([1.0, 2.0, 3.0, 4.0]), np.array([0.0, 0.0, 0.0, 1.0])) == pytest.approx(
         np.sqrt(0.6))
 
 
@@ -111,7 +128,7 @@ def test_held_flags_follow_the_reward_radius():
     """From rest at the goal's centre the first post-step observation is inside the radius (one
     step cannot cover 0.5); from the far end of the U, behind its wall, no step of a 30-step skill
     is."""
-    from diar_sim.checks import _held_flags
+    from diar_sim.checks import held_flags
     from diar_sim.mazes import make_pointmaze
     from diar_sim.model_np import Bundle
 
@@ -120,7 +137,7 @@ def test_held_flags_follow_the_reward_radius():
     goal = spec.eval_goal_xy()
     env = make_pointmaze(spec, seed=0)
     latents = np.random.default_rng(0).normal(size=(4, b.manifest["latent_dim"]))
-    at_goal = _held_flags(env, b, np.array([goal[0], goal[1], 0.0, 0.0]), latents, goal)
+    at_goal = held_flags(env, b, np.array([goal[0], goal[1], 0.0, 0.0]), latents, goal)
     assert at_goal.shape == (4, b.horizon) and at_goal[:, 0].all()
-    far = _held_flags(env, b, np.array([goal[0], -goal[1], 0.0, 0.0]), latents, goal)
+    far = held_flags(env, b, np.array([goal[0], -goal[1], 0.0, 0.0]), latents, goal)
     assert not far.any()

@@ -1,0 +1,62 @@
+"""Sanity checks that a trained bundle learned something, run in real MuJoCo.
+
+    python -m diar_sim.checks skill-replay --bundle DIR --dataset FILE.hdf5 [--segments 200]
+    python -m diar_sim.checks value-map --bundle DIR --maze umaze --out v.png
+    python -m diar_sim.checks loss-curves --run RUN_DIR [--out DIR] [--diar-bin PATH]
+    python -m diar_sim.checks sampler --server HOST:PORT --model NAME --bundle DIR --dataset FILE.hdf5 \
+        [--sampler ddim:10 --sampler ddpm:5] [--segments 48] [--samples 64]
+    python -m diar_sim.checks hold --server HOST:PORT --model NAME --bundle DIR --dataset FILE.hdf5 \
+        [--states 32] [--samples 100] [--sampler ddpm:5]
+
+* ``skill-replay``: encodes held-out dataset segments with the bundle's encoder (numpy
+  re-implementation, :mod:`diar_sim.model_np`), puts the ball at each segment's start state and
+  executes π(a | s, z) (mean) closed-loop for H steps in PointMaze; reports the mean final-position
+  error against the dataset's s_{t+H}, the state decoder's prediction error, and two baselines:
+  the dataset's own actions replayed open-loop (the simulator's reproducibility) and the policy
+  with a latent of another segment (how much the latent matters).
+* ``sampler``: compares the served samplers (``KIND:STEPS``; for ``ddpm`` STEPS are the extra
+  steps at t = 1) on held-out dataset states. For each segment it asks the server for a plan with
+  every candidate latent (``Plan``, same seed for every sampler) and reports how far the samples
+  lie from the segment's own encoder latent against other segments' latents, their spread against
+  the encoder's, the chosen latent's Q, and what happens when the chosen skill is executed in
+  PointMaze for H steps: the distance to the state decoder's prediction ŝ_{t+H} (does the plan do
+  what it promised?), the distance moved, and the progress toward the evaluation goal in maze
+  cells (shortest path, 4-neighbour moves).
+* ``hold``: why the ball does not stay at the goal once it arrives. Two sets of start states
+  inside the goal radius: dataset states (moving, as the waypoint controller passes through) and
+  states at rest. For each it asks the server for a plan with every candidate latent (no
+  revaluation), executes *every* candidate's skill in PointMaze for H steps, and reports the
+  fraction of the H post-step observations inside the radius (the D4RL reward) for the Q-chosen
+  skill, for the best candidate in hindsight (an oracle over the same proposals), and over all
+  candidates; how Q ranks the candidates that hold (Spearman per state); and how often
+  revaluation would fire (V(s) > V(ŝ_{t+H}) of the chosen plan); and how far the candidates
+  spread (per-dimension std of the latents) against the encoder's latents of the data's own
+  segments from inside the radius (all of them, and the 16 whose start state is nearest to each
+  moving start: the data's spread at one state), which also give the data's rate. A low oracle says the prior rarely proposes staying; a
+  high oracle with a low choice says Q cannot tell.
+* ``value-map``: V(x, y, vx = vy = 0) on a grid over the maze, drawn as a heat-map PNG with the
+  walls and the evaluation goal; reports whether V rises toward the goal.
+* ``loss-curves``: runs the Rust CLI's ``diar plot RUN_DIR`` (the one implementation of the loss
+  plots, ``RUN_DIR/plots/<stage>.png``) and copies the PNGs to ``--out`` as ``loss_<stage>.png``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from .cli import main
+from .execute import execute_skill, held_flags
+from .hold import hold_check
+from .loss_curves import loss_curves
+from .maze_paths import cell_distances, cell_of, goal_path_distances
+from .ranks import average_ranks, spearman, spearman_with_ties
+from .sampler import sampler_check
+from .skill_replay import skill_replay
+from .value_map import value_map
+
+__all__ = [
+    "average_ranks", "cell_distances", "cell_of", "execute_skill", "goal_path_distances", "held_flags",
+    "hold_check", "loss_curves", "main", "sampler_check", "skill_replay", "spearman", "spearman_with_ties",
+    "value_map",
+]

@@ -1,0 +1,5 @@
+"""``python -m diar_sim.checks``."""
+
+from .cli import main
+
+raise SystemExit(main())

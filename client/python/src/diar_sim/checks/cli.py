@@ -1,0 +1,66 @@
+"""Command line of the checks (``python -m diar_sim.checks CHECK ...``; see :mod:`diar_sim.checks`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from .hold import hold_check
+from .loss_curves import loss_curves
+from .sampler import sampler_check
+from .skill_replay import skill_replay
+from .value_map import value_map
+
+
+def main(argv=None) -> int:
+    from . import __doc__ as doc
+
+    ap = argparse.ArgumentParser(prog="python -m diar_sim.checks", description=doc.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("skill-replay")
+    r.add_argument("--bundle", required=True)
+    r.add_argument("--dataset", required=True)
+    r.add_argument("--segments", type=int, default=200)
+    r.add_argument("--seed", type=int, default=0)
+    v = sub.add_parser("value-map")
+    v.add_argument("--bundle", required=True)
+    v.add_argument("--maze", default="umaze", choices=["umaze", "medium", "large"])
+    v.add_argument("--out", required=True)
+    lc = sub.add_parser("loss-curves")
+    lc.add_argument("--run", required=True)
+    lc.add_argument("--out", default=None, help="copy the PNGs here as loss_<stage>.png")
+    lc.add_argument("--diar-bin", default=None, help="the Rust diar binary (default: $DIAR_BIN, PATH, target/release)")
+    sc = sub.add_parser("sampler")
+    sc.add_argument("--server", required=True)
+    sc.add_argument("--model", default="")
+    sc.add_argument("--bundle", required=True)
+    sc.add_argument("--dataset", required=True)
+    sc.add_argument("--sampler", action="append", help="KIND:STEPS, repeatable (default ddim:10 and ddpm:5)")
+    sc.add_argument("--segments", type=int, default=48)
+    sc.add_argument("--samples", type=int, default=64)
+    sc.add_argument("--seed", type=int, default=0)
+    hc = sub.add_parser("hold")
+    hc.add_argument("--server", required=True)
+    hc.add_argument("--model", default="")
+    hc.add_argument("--bundle", required=True)
+    hc.add_argument("--dataset", required=True)
+    hc.add_argument("--states", type=int, default=32)
+    hc.add_argument("--samples", type=int, default=100)
+    hc.add_argument("--seed", type=int, default=0)
+    hc.add_argument("--sampler", default=None, help="KIND:STEPS (default: the bundle's sampler)")
+    a = ap.parse_args(argv)
+    if a.cmd == "hold":
+        res = hold_check(a.server, a.model, a.bundle, a.dataset, a.states, a.samples, a.seed, a.sampler)
+    elif a.cmd == "sampler":
+        res = sampler_check(a.server, a.model, a.bundle, a.dataset, a.sampler or ["ddim:10", "ddpm:5"],
+                            a.segments, a.samples, a.seed)
+    elif a.cmd == "skill-replay":
+        res = skill_replay(a.bundle, a.dataset, a.segments, a.seed)
+    elif a.cmd == "loss-curves":
+        res = loss_curves(a.run, a.out, a.diar_bin)
+    else:
+        res = value_map(a.bundle, a.maze, a.out)
+    json.dump(res, sys.stdout, indent=2)
+    print()
+    return 0
