@@ -39,11 +39,6 @@
 * ``loss-curves``: runs the Rust CLI's ``diar plot RUN_DIR`` (the one implementation of the loss
   plots, ``RUN_DIR/plots/<stage>.png``) and copies the PNGs to ``--out`` as ``loss_<stage>.png``.
 """
-from __future__ import annotations
-
-import argparse
-import json
-import sys
 
 from .cli import main
 from .execute import execute_skill, held_flags
