@@ -1,0 +1,81 @@
+"""One evaluation episode: which maze an env name means, the episode's seeds, and its record
+(return, first success, replans, path)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..mazes import MAZES
+
+ENV_IDS = {spec.d4rl_env_id.removesuffix("-v1"): name for name, spec in MAZES.items()}  # maze2d-umaze -> umaze
+REASONS = ("start", "horizon", "revaluation")
+
+
+def maze_of(env: str) -> str:
+    """``maze2d-umaze`` / ``maze2d-umaze-v1`` / ``umaze`` -> ``umaze``."""
+    e = env.removesuffix("-v1")
+    if e in ENV_IDS:
+        return ENV_IDS[e]
+    if e in MAZES:
+        return e
+    raise ValueError(f"unknown env {env!r}; choose one of {sorted(ENV_IDS)}")
+
+
+def episode_seeds(seed: int, episode: int) -> tuple[int, int]:
+    """(env reset seed, server episode seed) for episode ``episode`` of seed ``seed``."""
+    w = np.random.SeedSequence([int(seed), int(episode)]).generate_state(3, dtype=np.uint32)
+    return int(w[0]), int(w[1]) | (int(w[2]) << 32)
+
+
+@dataclass
+class Episode:
+    """One episode's record: its seeds, summed reward ``ret``, ``steps`` taken, the first rewarded
+    step, replan counts by reason, and (when plotted) the (x, y) path and replan points."""
+
+    seed: int
+    episode: int
+    env_seed: int
+    server_seed: int
+    ret: float = 0.0
+    steps: int = 0
+    first_success_step: int | None = None
+    replans: dict = field(default_factory=lambda: dict.fromkeys(REASONS, 0))
+    positions: list = field(default_factory=list)
+    replan_points: list = field(default_factory=list)
+    episode_id: str = ""
+    server_summary: dict | None = None
+
+    def record(self, t: int, pos, reason: str, reward: float, keep_path: bool) -> None:
+        if reason != "none":
+            self.replans[reason] = self.replans.get(reason, 0) + 1
+            if keep_path:
+                self.replan_points.append((t, reason))
+        if keep_path:
+            self.positions.append((float(pos[0]), float(pos[1])))
+        self.ret += reward
+        if reward > 0 and self.first_success_step is None:
+            self.first_success_step = t
+        self.steps += 1
+
+    def first_reach_return(self, horizon: int) -> float:
+        """The reference code's credit: ``horizon - k`` for the first rewarded step k, else 0."""
+        return float(horizon - self.first_success_step) if self.first_success_step is not None else 0.0
+
+    def held_fraction(self) -> float | None:
+        """Fraction of the steps from the first arrival on that earned a reward (None if never)."""
+        if self.first_success_step is None:
+            return None
+        return self.ret / (self.steps - self.first_success_step)
+
+    def to_json(self, maze: str) -> dict:
+        from ..envs import normalized_score
+
+        return {
+            "seed": self.seed, "episode": self.episode, "env_seed": self.env_seed, "server_seed": self.server_seed,
+            "episode_id": self.episode_id, "return": self.ret, "normalized_score": normalized_score(maze, self.ret),
+            "success": self.first_success_step is not None, "first_success_step": self.first_success_step,
+            "first_reach_return": self.first_reach_return(self.steps), "held_fraction": self.held_fraction(),
+            "steps": self.steps, "replans": dict(self.replans), "server_summary": self.server_summary,
+        }

@@ -1,0 +1,52 @@
+"""The text report ``diar-eval`` prints from a result."""
+
+from __future__ import annotations
+
+def format_report(res: dict) -> str:
+    o, lat = res["overall"], res.get("latency_ms") or {}
+    m = res["model"]
+    cfg = res["config"]
+    opts = cfg.get("resolved_options") or {}
+    lines = [
+        f"{res['env']}: model {m['name']} v{m['version']}"
+        + (" [RANDOM WEIGHTS]" if m["random_weights"] else "")
+        + f", mode {opts.get('mode', '?')}, {opts.get('num_samples', '?')} samples, "
+        f"{opts.get('sampler', '?')}/{opts.get('sampler_steps', '?')}, {cfg['transport']}"
+        + ("" if cfg["full_length"] else f"  (SHORTENED to {cfg['max_steps']} steps: not a D4RL score)"),
+        "",
+        f"{'seed':>4} {'episodes':>8} {'score':>7} {'return mean ± std':>20} {'success':>8} "
+        f"{'replans/ep start/horizon/reval':>31}",
+    ]
+    for s in res["per_seed"]:
+        r = s["replans_per_episode"]
+        lines.append(
+            f"{s['seed']:>4} {s['episodes']:>8} {s['normalized_score']:>7.1f} "
+            f"{s['return_mean']:>10.1f} ± {s['return_std']:<7.1f} {s['success_rate']:>8.2f} "
+            f"{r['start']:>12.1f} / {r['horizon']:.1f} / {r['revaluation']:.1f}"
+        )
+    r = o["replans_per_episode"]
+    lines += [
+        "",
+        f"D4RL normalized score: {o['normalized_score_mean']:.1f} ± {o['normalized_score_std_over_seeds']:.1f} "
+        f"(mean ± std over {len(res['per_seed'])} seeds; std over episodes {o['normalized_score_std_over_episodes']:.1f})",
+        f"raw return: {o['return_mean']:.2f} ± {o['return_std']:.2f} over {o['episodes']} episodes "
+        f"(D4RL min {res['d4rl']['ref_min_score']}, max {res['d4rl']['ref_max_score']})",
+        f"first-reach score (reference code's protocol: T - k from the first reward on): "
+        f"{o['first_reach_score_mean']:.1f} ± {o['first_reach_score_std_over_seeds']:.1f}",
+        f"success rate (goal reached at least once): {o['success_rate']:.3f}"
+        + (f"; first reach at step {o['first_reach_step_median']:.0f} (median), then {100 * o['held_fraction_mean']:.0f} % "
+           "of the steps in the goal" if o["first_reach_step_median"] is not None else ""),
+        f"replans per episode: start {r['start']:.2f}, horizon {r['horizon']:.2f}, revaluation {r['revaluation']:.2f}",
+    ]
+    for key, label in (("all", "all calls"), ("replan_calls", "re-planning calls"), ("plain_calls", "other calls")):
+        p = lat.get(key, {})
+        if p.get("count"):
+            lines.append(f"latency ({label}, client ms, n={p['count']}): p50 {p['p50']:.3f}  p90 {p['p90']:.3f}  "
+                         f"p99 {p['p99']:.3f}  max {p['max']:.3f}")
+    p = lat.get("server_time_per_step", {})
+    if p.get("count"):
+        lines.append(f"server time per step (ms): p50 {p['p50']:.3f}  p99 {p['p99']:.3f}  max {p['max']:.3f}")
+    t = res["timing"]
+    lines.append(f"wall {t['wall_s']:.1f} s, {t['env_steps_per_s']:.0f} env steps/s"
+                 + (f" ({lat['unit']})" if lat else f" (merged from {len(res.get('merged_from', []))} shards)"))
+    return "\n".join(lines)

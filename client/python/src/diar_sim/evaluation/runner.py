@@ -1,0 +1,247 @@
+"""``Evaluator``: runs a ``diar-eval`` evaluation against a server and builds its result."""
+
+from __future__ import annotations
+
+import platform
+import sys
+import time
+from pathlib import Path
+
+import gymnasium
+import numpy as np
+
+from ..envs import normalized_score
+from ..mazes import get_maze
+from ..options import reason_name
+from ..registration import env_id
+from .episodes import Episode, episode_seeds, maze_of
+from .scores import percentiles, summarize
+
+def _summary_dict(s) -> dict | None:
+    if s is None:
+        return None
+    from google.protobuf.json_format import MessageToDict
+
+    return MessageToDict(s, preserving_proto_field_name=True)
+
+
+class Evaluator:
+    """One ``diar-eval`` run: ``Evaluator(args).run()`` returns the result dict (``args`` from
+    :func:`diar_sim.evaluate.build_parser`)."""
+
+    def __init__(self, args):
+        from ..client import DiarClient, make_options
+
+        self.args = args
+        self.maze = maze_of(args.env)
+        self.spec = get_maze(self.maze)
+        self.horizon = self.spec.horizon if args.max_steps is None else min(args.max_steps, self.spec.horizon)
+        self.client = DiarClient(args.server, deadline=args.deadline, retries=args.retries, token=args.token)
+        self.options = make_options(
+            mode=args.mode, num_samples=args.num_samples, sampler=args.sampler,
+            sampler_steps=args.sampler_steps, **dict(args.option or []),
+        )
+        self.plot_keys = set()
+        if args.plot:
+            for s in range(args.first_seed, args.first_seed + args.seeds):
+                for e in range(min(args.plot_episodes, args.episodes)):
+                    self.plot_keys.add((s, args.first_episode + e))
+        self.latencies: list[float] = []  # client-observed seconds per call
+        self.replan_latencies: list[float] = []  # calls where a step re-planned
+        self.plain_latencies: list[float] = []
+        self.server_us: list[int] = []
+        self.resolved_options = None
+
+    def log(self, msg: str) -> None:
+        if not self.args.quiet:
+            print(msg, file=sys.stderr, flush=True)
+
+    # -- running --
+    def _run_single(self, env, seed: int, episode: int) -> Episode:
+        from ..agent import DiarAgent
+
+        env_seed, server_seed = episode_seeds(seed, episode)
+        ep = Episode(seed, episode, env_seed, server_seed)
+        keep = (seed, episode) in self.plot_keys
+        agent = DiarAgent(self.client, model=self.args.model, options=self.options, mode=self.args.transport)
+        obs, _ = env.reset(seed=env_seed)
+        agent.reset(seed=server_seed)
+        try:
+            for t in range(self.horizon):
+                action = agent.act(obs)
+                r = agent.last
+                pos = obs[:2]
+                obs, reward, terminated, truncated, _ = env.step(action)
+                ep.record(t, pos, reason_name(r.replan_reason), reward, keep)
+                lat = agent.latencies[-1]
+                self.latencies.append(lat)
+                (self.replan_latencies if r.replanned else self.plain_latencies).append(lat)
+                self.server_us.append(r.server_time_us)
+                if terminated:
+                    break
+            if keep:
+                ep.positions.append((float(obs[0]), float(obs[1])))
+            ep.episode_id = agent.episode_id or ""
+            if self.resolved_options is None and agent.session.started and agent.session.started[0] is not None:
+                self.resolved_options = _summary_dict(agent.session.started[0].options)
+            ep.server_summary = _summary_dict(agent.end())
+        except BaseException:
+            if agent.session is not None and agent.session.active:
+                agent.session._abandon()
+            raise
+        return ep
+
+    def _run_vector(self, envs, seed: int, episodes: list[int]) -> list[Episode]:
+        from ..agent import VectorDiarAgent
+
+        k = len(episodes)
+        eps = [Episode(seed, e, *episode_seeds(seed, e)) for e in episodes]
+        keep = [(seed, e) in self.plot_keys for e in episodes]
+        agent = VectorDiarAgent(self.client, k, model=self.args.model, options=self.options)
+        obs = np.stack([envs[i].reset(seed=eps[i].env_seed)[0] for i in range(k)])
+        agent.reset(seeds=[ep.server_seed for ep in eps])
+        try:
+            for t in range(self.horizon):
+                actions = agent.act(obs)
+                rs = agent.last
+                lat = agent.latencies[-1]
+                self.latencies.append(lat)
+                (self.replan_latencies if any(r.replanned for r in rs) else self.plain_latencies).append(lat)
+                nxt = np.empty_like(obs)
+                for i in range(k):
+                    o, reward, _, _, _ = envs[i].step(actions[i])
+                    eps[i].record(t, obs[i, :2], reason_name(rs[i].replan_reason), reward, keep[i])
+                    self.server_us.append(rs[i].server_time_us)
+                    nxt[i] = o
+                obs = nxt
+            for i in range(k):
+                if keep[i]:
+                    eps[i].positions.append((float(obs[i, 0]), float(obs[i, 1])))
+                eps[i].episode_id = agent.session.episode_ids[i]
+            if self.resolved_options is None and agent.session.started:
+                self.resolved_options = _summary_dict(agent.session.started[0].options)
+            summaries = agent.end() or [None] * k
+            for ep, s in zip(eps, summaries):
+                ep.server_summary = _summary_dict(s)
+        except BaseException:
+            if agent.session is not None and agent.session.active:
+                agent.session._abandon()
+            raise
+        return eps
+
+    def run(self) -> dict:
+        a = self.args
+        self.client.wait_for_serving(timeout=a.wait)
+        info = self.client.get_model(a.model)
+        if info.obs_dim != 4 or info.act_dim != 2:
+            raise SystemExit(f"model {info.name} has obs_dim {info.obs_dim}, act_dim {info.act_dim}; "
+                             "maze2d needs 4 and 2")
+        random_note = " (RANDOM WEIGHTS: a placeholder, not a trained policy)" if info.random_weights else ""
+        self.log(f"{self.spec.d4rl_env_id} via {a.server}: model {info.name} v{info.version}{random_note}, "
+                 f"{a.episodes} episodes x {a.seeds} seeds, {self.horizon} steps each, "
+                 f"{'ActBatch x' + str(a.vector) if a.vector > 1 else a.transport}")
+        # Every reset is seeded (episode_seeds), so the envs need no construction seed.
+        envs = [gymnasium.make(env_id(self.maze)) for _ in range(max(1, a.vector))]
+        try:
+            episodes, wall = self._run_seeds(envs)
+        finally:
+            for env in envs:
+                env.close()
+        if self.resolved_options is None:  # stream mode: the model's defaults under what was asked
+            from ..proto import policy_pb2 as pb
+
+            opts = pb.EpisodeOptions()
+            opts.CopyFrom(info.defaults)
+            opts.MergeFrom(self.options)
+            self.resolved_options = _summary_dict(opts)
+        results = self.results(info, episodes, wall)
+        if a.plot:
+            results["plots"] = self.plot(episodes, info)
+        return results
+
+    def _run_seeds(self, envs) -> tuple[list[Episode], float]:
+        """Every episode of every seed on ``envs`` (one env, or K for ActBatch); returns the
+        episodes and the wall time in seconds."""
+        a, k = self.args, len(envs)
+        episodes: list[Episode] = []
+        t0 = time.perf_counter()
+        for seed in range(a.first_seed, a.first_seed + a.seeds):
+            ts = time.perf_counter()
+            seed_eps: list[Episode] = []
+            if a.vector > 1:
+                end = a.first_episode + a.episodes
+                for start in range(a.first_episode, end, k):
+                    chunk = list(range(start, min(start + k, end)))
+                    seed_eps += self._run_vector(envs, seed, chunk)
+            else:
+                for e in range(a.first_episode, a.first_episode + a.episodes):
+                    seed_eps.append(self._run_single(envs[0], seed, e))
+            episodes += seed_eps
+            rets = [ep.ret for ep in seed_eps]
+            self.log(f"  seed {seed}: score {normalized_score(self.maze, float(np.mean(rets))):.1f}, "
+                     f"return {np.mean(rets):.1f} ± {np.std(rets):.1f}, "
+                     f"success {np.mean([ep.first_success_step is not None for ep in seed_eps]):.2f} "
+                     f"({time.perf_counter() - ts:.1f} s)")
+        return episodes, time.perf_counter() - t0
+
+    # -- reporting --
+    def results(self, info, episodes: list[Episode], wall: float) -> dict:
+        a = self.args
+        records = [e.to_json(self.maze) for e in episodes]
+        per_seed, overall = summarize(self.maze, records)
+        return {
+            "env": self.spec.d4rl_env_id,
+            "maze": self.maze,
+            "server": a.server,
+            "model": {"name": info.name, "version": info.version, "random_weights": info.random_weights,
+                      "dataset": info.dataset, "manifest_sha256": info.manifest_sha256, "horizon": info.horizon},
+            "config": {
+                "episodes": a.episodes, "first_episode": a.first_episode,
+                "seeds": list(range(a.first_seed, a.first_seed + a.seeds)),
+                "max_steps": self.horizon, "full_length": self.horizon == self.spec.horizon,
+                "vector": a.vector, "transport": "act_batch" if a.vector > 1 else a.transport,
+                "requested_options": _summary_dict(self.options), "resolved_options": self.resolved_options,
+                "seeding": "numpy SeedSequence([seed, episode]) -> (env reset seed, server episode seed)",
+            },
+            "d4rl": {"ref_min_score": self.spec.ref_min_score, "ref_max_score": self.spec.ref_max_score},
+            "overall": overall,
+            "per_seed": per_seed,
+            "latency_ms": {
+                "unit": "client-observed milliseconds per " + ("ActBatch call" if a.vector > 1 else "step call"),
+                "all": percentiles(self.latencies, 1e3),
+                "replan_calls": percentiles(self.replan_latencies, 1e3),
+                "plain_calls": percentiles(self.plain_latencies, 1e3),
+                "server_time_per_step": percentiles(self.server_us, 1e-3),
+            },
+            "timing": {"wall_s": wall, "env_steps_per_s": overall["steps"] / wall if wall > 0 else None},
+            "episodes": records,
+            "versions": _versions(),
+        }
+
+    def plot(self, episodes: list[Episode], info) -> list[str]:
+        from ..plotting import plot_episode
+
+        out = []
+        goal = self.spec.eval_goal_xy()
+        for e in episodes:
+            if (e.seed, e.episode) not in self.plot_keys:
+                continue
+            title = (f"{self.spec.d4rl_env_id} | {info.name} v{info.version} | seed {e.seed} ep {e.episode}\n"
+                     f"return {e.ret:.0f} (score {normalized_score(self.maze, e.ret):.1f}), "
+                     f"re-plans: horizon {e.replans['horizon']}, revaluation {e.replans['revaluation']}")
+            p = Path(self.args.plot) / f"{self.maze}_seed{e.seed}_ep{e.episode:03d}.png"
+            out.append(str(plot_episode(self.spec, e.positions, e.replan_points, goal, p, title)))
+        return out
+
+
+def _versions() -> dict:
+    """Python and package versions, for the result's provenance."""
+    import importlib.metadata as md
+
+    v = {"python": platform.python_version()}
+    for pkg in ("diar-sim", "grpcio", "protobuf", "mujoco", "gymnasium", "gymnasium-robotics", "numpy"):
+        try:
+            v[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            pass
+    return v
