@@ -1,74 +1,29 @@
-"""PyTorch reference timing of the DIAR latent denoiser (same architecture as
-src/models/denoiser.rs, default sizes), run by hand: torch is a multi-GB install, so not in CI.
+"""PyTorch reference timing of the DIAR latent denoiser (``diar_sim.torch_models.networks.Denoiser``,
+the mirror of src/models/denoiser.rs, sized by the Rust configuration), run by hand: torch is a
+multi-GB install, so not in CI.
 
-    python3 -m venv /tmp/torchvenv && /tmp/torchvenv/bin/pip install torch
-    /tmp/torchvenv/bin/python scripts/torch_denoiser.py [--threads 1]
+    .venv/bin/pip install torch      # the CPU build is enough
+    cargo run --release --features cli --bin diar -- config --preset cpu > /tmp/cpu.json
+    .venv/bin/python scripts/torch_denoiser.py --config-json /tmp/cpu.json [--threads 1]
+    .venv/bin/python scripts/torch_denoiser.py --diar-bin target/release/diar --presets paper
 
-Prints the median time of one row-wise forward on 500 latents and of the grouped form (time and
-state embeddings computed once and broadcast), matching `cargo bench --bench core`.
+Prints, for each config, the median time of one row-wise forward on ``--batch`` latents and of
+the grouped form (time and state embeddings computed once and broadcast), and of ``--ddim-steps``
+grouped forwards; ``--batch 500`` and ``--ddim-steps 10`` are the sizes of ``cargo bench --bench
+core`` (benches/core.rs), to compare against it.
 """
 import argparse
-import math
 import statistics
 import time
 
 import torch
-from torch import nn
 
-
-class ResBlock(nn.Module):
-    def __init__(self, d, state_embed=256, time_embed=256):
-        super().__init__()
-        self.state_proj, self.state_norm = nn.Linear(state_embed, d), nn.LayerNorm(d)
-        self.fc1, self.norm1 = nn.Linear(2 * d, d), nn.LayerNorm(d)
-        self.film = nn.Linear(time_embed, 2 * d)
-        self.fc2, self.norm2 = nn.Linear(d, d), nn.LayerNorm(d)
-        self.act, self.d = nn.GELU(), d
-
-    def forward(self, x, t_emb, s_emb):
-        s = self.state_norm(self.state_proj(s_emb))
-        if s.shape[0] != x.shape[0]:  # grouped: one state row broadcast over the latents
-            s = s.expand(x.shape[0], -1)
-        h = self.norm1(self.fc1(torch.cat([x, s], -1)))
-        scale, shift = self.film(t_emb).chunk(2, -1)
-        h = self.act(h * (1 + scale) + shift)
-        return x + self.act(self.norm2(self.fc2(h)))
-
-
-def emb_mlp(i, o):
-    return nn.Sequential(nn.Linear(i, o), nn.LayerNorm(o), nn.GELU(), nn.Linear(o, o), nn.LayerNorm(o), nn.GELU())
-
-
-class Denoiser(nn.Module):
-    def __init__(self, obs=4, latent=16, widths=(128, 32, 16, 8)):
-        super().__init__()
-        self.time, self.state = emb_mlp(128, 256), emb_mlp(obs, 256)
-        self.input = nn.Linear(latent, widths[0])
-        self.down = nn.ModuleList(ResBlock(d) for d in widths)
-        resize = lambda a, b: nn.Sequential(nn.Linear(a, b), nn.LayerNorm(b), nn.GELU())
-        self.down_proj = nn.ModuleList(resize(widths[i], widths[i + 1]) for i in range(len(widths) - 1))
-        self.up_proj = nn.ModuleList(resize(widths[i + 1], widths[i]) for i in range(len(widths) - 1))
-        self.up = nn.ModuleList(ResBlock(widths[i]) for i in range(len(widths) - 1))
-        self.final_block, self.output = ResBlock(widths[0]), nn.Linear(widths[0], latent)
-
-    def forward(self, z, steps, states):
-        half = 64
-        freqs = torch.exp(-math.log(10000.0) * torch.arange(half) / half)
-        args = steps[:, None] * freqs[None]
-        t_emb = self.time(torch.cat([args.sin(), args.cos()], -1))
-        s_emb = self.state(states)
-        x_in = self.input(z)
-        x, skips = x_in, []
-        for i, b in enumerate(self.down):
-            h = b(x, t_emb, s_emb)
-            x = self.down_proj[i](h) if i < len(self.down_proj) else h
-            skips.append(h)
-        for i in reversed(range(len(self.up))):
-            x = self.up[i](self.up_proj[i](x) + skips[i], t_emb, s_emb)
-        return self.output(self.final_block(x + x_in, t_emb, s_emb))
+from diar_sim.torch_models.config import add_config_args, configs_from_args
+from diar_sim.torch_models.networks import Denoiser
 
 
 def bench(f, reps):
+    """Median milliseconds of ``reps`` calls of ``f`` after one warm-up call."""
     f()
     ts = []
     for _ in range(reps):
@@ -78,22 +33,38 @@ def bench(f, reps):
     return statistics.median(ts) * 1e3
 
 
+def time_denoiser(cfg, batch, ddim_steps, reps):
+    """(row-wise, grouped, ddim_steps grouped) median ms of the config's denoiser, at step T/2."""
+    dc = cfg["models"]["denoiser"]
+    net = Denoiser(dc).eval()
+    z, s = torch.randn(batch, dc["latent_dim"]), torch.randn(batch, dc["obs_dim"])
+    mid = float(cfg["models"]["schedule"]["steps"] // 2)
+    with torch.inference_mode():
+        row = bench(lambda: net(z, torch.full((batch,), mid), s), reps)
+        grouped = bench(lambda: net(z, torch.full((1,), mid), s[:1]), reps)
+        ddim = bench(lambda: [net(z, torch.full((1,), float(t)), s[:1]) for t in range(ddim_steps)],
+                     max(3, reps // 5))
+    return row, grouped, ddim
+
+
 def main():
-    ap = argparse.ArgumentParser()
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    add_config_args(ap, presets="cpu")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--reps", type=int, default=30)
+    ap.add_argument("--batch", type=int, default=500, help="latents per forward (benches/core.rs: 500)")
+    ap.add_argument("--ddim-steps", type=int, default=10, help="grouped forwards of a DDIM run (benches/core.rs: 10)")
     a = ap.parse_args()
+    configs = configs_from_args(a)
     torch.set_num_threads(a.threads)
-    net = Denoiser().eval()
-    z, s = torch.randn(500, 16), torch.randn(500, 4)
-    with torch.inference_mode():
-        row = bench(lambda: net(z, torch.full((500,), 250.0), s), a.reps)
-        grouped = bench(lambda: net(z, torch.full((1,), 250.0), s[:1]), a.reps)
-        ddim = bench(lambda: [net(z, torch.full((1,), float(t)), s[:1]) for t in range(10)], max(3, a.reps // 5))
     print(f"torch {torch.__version__}, threads {a.threads}")
-    print(f"denoiser forward, batch 500 (row-wise):      {row:8.3f} ms")
-    print(f"denoiser grouped forward, 1 state x 500:     {grouped:8.3f} ms")
-    print(f"10 grouped forwards (DDIM-10 network cost):  {ddim:8.3f} ms")
+    for label, cfg in configs:
+        row, grouped, ddim = time_denoiser(cfg, a.batch, a.ddim_steps, a.reps)
+        widths = cfg["models"]["denoiser"]["widths"]
+        print(f"{label}: denoiser widths {widths}, T={cfg['models']['schedule']['steps']}")
+        print(f"  denoiser forward, batch {a.batch} (row-wise):      {row:8.3f} ms")
+        print(f"  denoiser grouped forward, 1 state x {a.batch}:     {grouped:8.3f} ms")
+        print(f"  {a.ddim_steps} grouped forwards (DDIM-{a.ddim_steps} network cost):  {ddim:8.3f} ms")
 
 
 if __name__ == "__main__":
