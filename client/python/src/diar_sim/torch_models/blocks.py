@@ -12,6 +12,7 @@ HALF_LN_2PI = 0.9189385332046728
 
 
 def activation(name):
+    """The torch module of a Rust ``Activation`` name (``relu``, ``gelu_erf``, ``gelu_tanh``, ``silu``)."""
     return {"relu": nn.ReLU(), "gelu_erf": nn.GELU(), "gelu_tanh": nn.GELU(approximate="tanh"),
             "silu": nn.SiLU()}[name]
 
@@ -42,10 +43,12 @@ class Mlp(nn.Module):
 
 
 def head_mlp(dims, act, ln):
+    """An :class:`Mlp` whose last Linear is plain (an output head)."""
     return Mlp(dims, act, ln, plain_last=True)
 
 
 def embed_mlp(dims, act, ln):
+    """An :class:`Mlp` whose every Linear is activated (an embedding)."""
     return Mlp(dims, act, ln, plain_last=False)
 
 
@@ -91,6 +94,7 @@ def bigru_loop(gru, x):
 
 
 class GaussianHead(nn.Module):
+    """Diagonal Gaussian head: x (..., inp) -> (mean, std) (..., out), std = softplus + min_std."""
     def __init__(self, inp, hidden, out, act, min_std):
         super().__init__()
         self.mean = head_mlp([inp, hidden, out], act, False)
@@ -103,9 +107,11 @@ class GaussianHead(nn.Module):
 
 
 def gauss_log_prob(mean, std, x):
+    """log N(x; mean, diag(std²)) summed over the last axis: (...)."""
     zs = (x - mean) / std
     return (-0.5 * zs.square() - std.log() - HALF_LN_2PI).sum(-1)
 
 
 def gauss_kl(m1, s1, m2, s2):
+    """KL(N(m1, s1²) || N(m2, s2²)) summed over the last axis: (...)."""
     return (s2.log() - s1.log() + (s1.square() + (m1 - m2).square()) / (2.0 * s2.square()) - 0.5).sum(-1)

@@ -4,6 +4,8 @@ import torch
 
 
 class Schedule:
+    """Linear β_1..β_T; ``alpha_bar`` (T+1,) f64 with ᾱ_0 = 1; ``signal`` / ``noise`` (T+1,) f32
+    = √ᾱ / √(1-ᾱ)."""
     def __init__(self, steps, beta_start, beta_end):
         ab, acc = [1.0], 1.0
         for j in range(1, steps + 1):

@@ -12,6 +12,7 @@ from .blocks import GaussianHead, activation, bigru_loop, embed_mlp, head_mlp, s
 
 
 class SkillEncoder(nn.Module):
+    """q(z | s_{0:H}, a_{0:H}): states (B, H, obs), actions (B, H, act) -> (mean, std) (B, latent)."""
     def __init__(self, c):
         super().__init__()
         self.embed = embed_mlp([c["obs_dim"], c["hidden"], c["hidden"]], c["activation"], False)
@@ -30,6 +31,7 @@ class SkillEncoder(nn.Module):
 
 
 class ConditionalGaussian(nn.Module):
+    """MLP trunk + :class:`GaussianHead`: x (..., inp) -> (mean, std) (..., out)."""
     def __init__(self, inp, out, c):
         super().__init__()
         self.trunk = embed_mlp([inp, c["hidden"], c["hidden"]], c["activation"], False)
@@ -40,6 +42,7 @@ class ConditionalGaussian(nn.Module):
 
 
 class SkillModel(nn.Module):
+    """The β-VAE's networks: encoder, policy π(a|s,z), state decoder f(s_{t+H}|s,z), state prior p(z|s)."""
     def __init__(self, c):
         super().__init__()
         sz = c["obs_dim"] + c["latent_dim"]
@@ -69,6 +72,7 @@ class PriorBlock(nn.Module):
 
 
 class PriorTransformer(nn.Module):
+    """The VAE's diffusion prior: (z_j (B, latent), j (B,), s0 (B, obs)) -> predicted z0 (B, latent)."""
     def __init__(self, c):
         super().__init__()
         d = c["d_model"]
@@ -90,6 +94,7 @@ class PriorTransformer(nn.Module):
 
 
 class ResBlock(nn.Module):
+    """One U-Net block of width d: state-conditioned, FiLM on the time embedding, residual."""
     def __init__(self, d, c):
         super().__init__()
         self.state_proj, self.state_norm = nn.Linear(c["state_embed"], d), nn.LayerNorm(d)
@@ -112,6 +117,7 @@ class ResBlock(nn.Module):
 
 
 class Resize(nn.Module):
+    """Linear -> LayerNorm -> activation between U-Net widths a -> b."""
     def __init__(self, a, b, act):
         super().__init__()
         self.fc, self.norm, self.act = nn.Linear(a, b), nn.LayerNorm(b), activation(act)
@@ -158,6 +164,7 @@ class Denoiser(nn.Module):
 
 
 class QNet(nn.Module):
+    """One Q head: (s (B, obs), z (B, latent)) -> Q (B,)."""
     def __init__(self, c):
         super().__init__()
         act = c["activation"]
@@ -173,6 +180,7 @@ class QNet(nn.Module):
 
 
 class TwinQ(nn.Module):
+    """The twin Q heads q1, q2 (each a :class:`QNet`)."""
     def __init__(self, c):
         super().__init__()
         self.q1, self.q2 = QNet(c), QNet(c)
@@ -194,6 +202,7 @@ class TwinQ(nn.Module):
 
 
 class ValueNet(nn.Module):
+    """V: s (B, obs) -> V (B,)."""
     def __init__(self, c):
         super().__init__()
         act = c["activation"]

@@ -15,6 +15,7 @@ from .replay import PrioritizedReplay
 
 
 class VaeStage:
+    """Stage 1 (β-VAE + transformer prior) on ``n_segments`` synthetic H-step segments."""
     def __init__(self, cfg, gru_impl, n_segments=4096):
         m, c = cfg["models"], cfg["vae"]
         self.c, self.h = c, cfg["data"]["horizon"]
@@ -57,6 +58,7 @@ class VaeStage:
 
 
 class DiffusionStage:
+    """Stage 2 (latent denoiser) on ``n_encoded`` synthetic (state, latent) pairs."""
     def __init__(self, cfg, n_encoded=8192):
         m, c = cfg["models"], cfg["diffusion"]
         dc = m["denoiser"]
@@ -86,6 +88,8 @@ class DiffusionStage:
 
 
 class QvStage:
+    """Stage 3 (V expectile step, then twin-Q step with PER and Polyak) on a synthetic replay
+    buffer of ``buffer`` segments and a latent pool of ``pool_states`` states."""
     def __init__(self, cfg, pool_states=1024, buffer=124_997):
         m, c = cfg["models"], cfg["qv"]
         self.c, self.batch, self.n_lat = c, c["batch"], c["num_latents"]
