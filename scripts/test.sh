@@ -27,6 +27,8 @@ echo "== cargo build --release -p diar-server -p diar-client"
 cargo build --release -p diar-server -p diar-client --features diar-server/tls
 target_dir=$(cargo metadata --format-version 1 --no-deps | python3 -c 'import json, sys; print(json.load(sys.stdin)["target_directory"])')
 export DIAR_SERVER_BIN="$target_dir/release/diar-server"
+# The Python tests that need the server fail (not skip) when it is missing.
+export DIAR_REQUIRE_SERVER=1
 
 if [[ -f client/python/pyproject.toml ]]; then
   echo "== python: client/python"

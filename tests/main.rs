@@ -10,6 +10,7 @@ mod common;
 
 mod bundle;
 mod data;
+mod decisions;
 mod golden;
 mod grpc;
 mod models;

@@ -1,7 +1,9 @@
 //! Cross-language parity fixture: a tiny seeded bundle and the Rust outputs of its networks on
 //! fixed inputs, committed under `fixtures/bundles/tiny-parity/`. This test fails when the Rust
 //! networks' outputs drift from the committed values; the Python package's numpy re-implementation
-//! (`client/python/tests/test_model_np.py`) is checked against the same values.
+//! (`client/python/tests/test_model_np.py` for the skill model and V,
+//! `client/python/tests/test_model_np_planning.py` for twin Q and the latent denoiser) is checked
+//! against the same values.
 //! Regenerate with `DIAR_REGEN_FIXTURES=1 cargo test --release -p diar-e2e np_parity`.
 
 use std::path::PathBuf;
@@ -45,6 +47,12 @@ fn rust_network_outputs_match_the_committed_parity_fixture() {
     let prior = b.skill.state_prior(&s).unwrap();
     let v = b.value.forward(&s).unwrap();
     let q = b.q.min_q(&s, &z).unwrap();
+    let (q1, q2) = b.q.forward(&s, &z).unwrap();
+    // The latent denoiser at three diffusion steps, the middle row unconditional (null state).
+    let z_t = input(&[3, 16], 6);
+    let steps = Tensor::new(&[0f32, 7.0, 31.0], &Device::Cpu).unwrap();
+    let keep = Tensor::new(&[[1f32], [0.0], [1.0]], &Device::Cpu).unwrap();
+    let x0 = b.denoiser.forward(&z_t, &steps, &s, Some(&keep)).unwrap();
     let outputs = serde_json::json!({
         "segment_states": json(&states),
         "segment_actions": json(&actions),
@@ -58,13 +66,23 @@ fn rust_network_outputs_match_the_committed_parity_fixture() {
         "prior_mean": json(&prior.mean),
         "value": json(&v),
         "min_q": json(&q),
+        "q1": json(&q1),
+        "q2": json(&q2),
+        "denoiser_z_t": json(&z_t),
+        "denoiser_steps": json(&steps),
+        "denoiser_keep": json(&keep),
+        "denoiser_x0": json(&x0),
     });
     let path = dir().join("outputs.json");
     if regen {
         std::fs::write(&path, serde_json::to_vec(&outputs).unwrap()).unwrap();
     }
     let committed: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
-    for (key, want) in committed.as_object().unwrap() {
+    let committed = committed.as_object().unwrap();
+    for key in outputs.as_object().unwrap().keys() {
+        assert!(committed.contains_key(key), "{key} is not in the committed fixture: regenerate it");
+    }
+    for (key, want) in committed {
         let got = &outputs[key];
         assert_eq!(got["shape"], want["shape"], "{key}");
         let (g, w) = (got["data"].as_array().unwrap(), want["data"].as_array().unwrap());
