@@ -78,6 +78,37 @@ fn malformed_manifest_json_is_a_manifest_error() {
 }
 
 #[test]
+fn format_1_bundles_load_and_are_upgraded() {
+    let tmp = tempfile::tempdir().unwrap();
+    let written = fresh(tmp.path());
+    edit_manifest(tmp.path(), |m| {
+        let o = m.as_object_mut().unwrap();
+        o.insert("format_version".into(), 1.into());
+        o.remove("untrained_networks");
+        let nets = o["networks"].as_object_mut().unwrap();
+        let aux = nets.remove("aux_denoiser").unwrap();
+        nets.insert("prior".into(), aux);
+    });
+    let b = load(tmp.path()).expect("a format-1 bundle loads");
+    assert_eq!(b.manifest.format_version, diar::bundle::FORMAT_VERSION);
+    assert!(b.aux_denoiser.is_some(), "format 1's `prior` is the auxiliary denoiser");
+    // The random-bundle tool's format-1 provenance marks every network untrained.
+    assert_eq!(b.manifest.untrained_networks, written.untrained_networks);
+    assert!(b.manifest.has_untrained_networks());
+    // A trained format-1 bundle (any other provenance) lists none.
+    edit_manifest(tmp.path(), |m| m["provenance"]["created_by"] = "diar train 0.1.0".into());
+    assert!(!load(tmp.path()).unwrap().manifest.has_untrained_networks());
+}
+
+#[test]
+fn unknown_untrained_network_names_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    fresh(tmp.path());
+    edit_manifest(tmp.path(), |m| m["untrained_networks"] = serde_json::json!(["policy"]));
+    assert!(matches!(load(tmp.path()), Err(BundleError::Invalid { field, .. }) if field == "untrained_networks"));
+}
+
+#[test]
 fn unknown_format_version_is_refused() {
     let tmp = tempfile::tempdir().unwrap();
     fresh(tmp.path());

@@ -90,6 +90,29 @@ fn reasons(ds: &[Decision]) -> Vec<Option<ReplanReason>> {
 }
 
 #[test]
+fn the_scheduled_replan_predicts_every_start_and_horizon_replan() {
+    // What a scheduler is told before a step (Episode::scheduled_replan) agrees with what the step
+    // then does, in every mode; revaluation re-plans are the only ones it cannot announce.
+    for (mode, shift) in [(Mode::NoRevaluation, 0.0), (Mode::Ldcq, 0.0), (Mode::Diar, -10.0)] {
+        let p = toy_planner(shift);
+        let mut ep = p.start_episode(options(mode), 3).unwrap();
+        assert_eq!(ep.plan_cost_rows(), 8);
+        for t in 0..3 * H {
+            let announced = ep.scheduled_replan();
+            let d = ep.act(&[0.001 * t as f32, 0.0]).unwrap();
+            match announced {
+                Some(r) => assert_eq!(d.replanned, Some(r), "{mode:?} step {t}"),
+                None => assert_ne!(d.replanned.map(|r| r != ReplanReason::Revaluation), Some(true), "{mode:?} step {t}"),
+            }
+            let want = if t == 0 { Some(ReplanReason::Start) } else if t % H == 0 && mode != Mode::Diar { Some(ReplanReason::Horizon) } else { None };
+            if mode != Mode::Diar {
+                assert_eq!(announced, want, "{mode:?} step {t}");
+            }
+        }
+    }
+}
+
+#[test]
 fn no_replan_before_the_horizon_while_value_rises_along_the_plan() {
     let p = toy_planner(0.0);
     let mut ep = p.start_episode(options(Mode::Diar), 1).unwrap();
