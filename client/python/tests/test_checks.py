@@ -30,10 +30,24 @@ def test_skill_replay_reports_errors_and_reproduces_the_data(dataset):
 
 def test_value_map_draws_a_png(tmp_path):
     pytest.importorskip("matplotlib")
+    import matplotlib.image
+
+    from diar_sim.model_np import Bundle
+
     out = tmp_path / "v.png"
     r = value_map(str(FIXTURE), "umaze", str(out), resolution=6)
-    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert r["v_min"] <= r["v_at_goal"] <= r["v_max"] or np.isfinite(r["v_at_goal"])
+    img = matplotlib.image.imread(out)
+    # A real heat-map was drawn: a sizeable image with many distinct colours, not a blank canvas.
+    assert img.shape[0] > 100 and img.shape[1] > 100
+    assert len(np.unique(img.reshape(-1, img.shape[-1]).round(3), axis=0)) > 50
+    # The numbers describe the map: V varies over the free cells, every reachable free cell of
+    # umaze is counted, and V at the goal is the network's value there.
+    assert np.isfinite(r["v_min"]) and np.isfinite(r["v_max"]) and r["v_min"] < r["v_max"]
+    grid = get_maze("umaze").grid
+    assert r["cells"] == int((grid == 0).sum())
+    b = Bundle(FIXTURE)
+    goal = get_maze("umaze").eval_goal_xy()
+    assert r["v_at_goal"] == pytest.approx(float(b.value(b.normalize(np.array([goal[0], goal[1], 0.0, 0.0])))))
     assert -1.0 <= r["spearman_v_vs_negative_path_distance"] <= 1.0
 
 
