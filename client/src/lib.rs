@@ -1,7 +1,8 @@
 //! # diar-client — typed async client of the DIAR policy server
 //!
-//! Generated from `proto/diar/v1/policy.proto` by this crate's own build script (client code
-//! only); it does not depend on the `diar` core crate or on `diar-server`.
+//! The messages and client stubs of `proto/diar/v1/policy.proto` come from the `diar-proto` crate
+//! (feature `client` only), re-exported as [`pb`]; it does not depend on the `diar` core crate or
+//! on `diar-server`.
 //!
 //! ```no_run
 //! # async fn demo() -> Result<(), diar_client::ClientError> {
@@ -47,11 +48,8 @@ use tonic_health::pb::HealthCheckRequest;
 
 pub use error::ClientError;
 
-/// Types and client stubs generated from `proto/diar/v1/policy.proto` (package `diar.v1`).
-#[allow(missing_docs, clippy::all, clippy::pedantic)]
-pub mod pb {
-    tonic::include_proto!("diar.v1");
-}
+/// Types and client stubs of `proto/diar/v1/policy.proto` (package `diar.v1`), from `diar-proto`.
+pub use diar_proto::v1 as pb;
 
 use pb::admin_service_client::AdminServiceClient;
 use pb::policy_service_client::PolicyServiceClient;

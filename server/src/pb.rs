@@ -1,8 +1,5 @@
-//! Types and service traits generated from `proto/diar/v1/policy.proto` (package `diar.v1`).
+//! Types and service stubs of `proto/diar/v1/policy.proto` (package `diar.v1`), generated once
+//! by the `diar-proto` crate and re-exported here so that `crate::pb::...` paths stay put.
 
-#![allow(missing_docs, clippy::all, clippy::pedantic)]
-
-tonic::include_proto!("diar.v1");
-
-/// Encoded `FileDescriptorSet` of the proto, for server reflection.
-pub const FILE_DESCRIPTOR_SET: &[u8] = tonic::include_file_descriptor_set!("diar_descriptor");
+pub use diar_proto::FILE_DESCRIPTOR_SET;
+pub use diar_proto::v1::*;
