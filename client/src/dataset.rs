@@ -2,8 +2,9 @@
 //! small JSON format.
 //!
 //! * **HDF5** (`.hdf5`, `.h5`): D4RL's keys `observations` (N, obs_dim), `actions` (N, act_dim),
-//!   and optionally `timeouts` / `terminals` (N,). Floats may be f32 or f64; flags bool or any
-//!   integer type. Needs the `hdf5` feature (the HDF5 C library).
+//!   and optionally `timeouts` / `terminals` (N,), read and checked by the `diar-d4rl` crate (the
+//!   same reader as training's). Floats may be f32 or f64; flags bool or any integer type. Needs
+//!   the `hdf5` feature (the HDF5 C library).
 //! * **JSON** (any other extension): `{"observations": [[...], ...], "actions": [[...], ...],
 //!   "timeouts": [false, ...], "terminals": [...]}` (the flag arrays optional).
 //!
@@ -142,67 +143,12 @@ fn load_hdf5(path: &Path) -> anyhow::Result<Dataset> {
     )
 }
 
+/// D4RL's observations and actions, and the segment flags when present, through `diar-d4rl`.
 #[cfg(feature = "hdf5")]
 fn load_hdf5(path: &Path) -> anyhow::Result<Dataset> {
-    h5::read(path)
-}
-
-#[cfg(feature = "hdf5")]
-mod h5 {
-    use super::*;
-    use hdf5::types::{FloatSize, TypeDescriptor};
-
-    /// One byte read through HDF5's boolean type without trusting it to be 0 or 1.
-    #[repr(transparent)]
-    #[derive(Clone, Copy)]
-    struct FlagByte(u8);
-
-    // SAFETY: `TypeDescriptor::Boolean` is HDF5's 1-byte enum {FALSE = 0, TRUE = 1} (what h5py
-    // writes for numpy bool); `FlagByte` is one byte of alignment 1 and every bit pattern is a
-    // valid value, so reading any stored byte into it is sound.
-    unsafe impl hdf5::H5Type for FlagByte {
-        fn type_descriptor() -> TypeDescriptor {
-            TypeDescriptor::Boolean
-        }
-    }
-
-    fn floats(file: &hdf5::File, key: &str) -> anyhow::Result<(usize, usize, Vec<f32>)> {
-        let ds = file.dataset(key).with_context(|| format!("opening {key:?}"))?;
-        let shape = ds.shape();
-        ensure!(shape.len() == 2, "{key}: expected 2 dimensions, found shape {shape:?}");
-        let v = match ds.dtype()?.to_descriptor()? {
-            TypeDescriptor::Float(FloatSize::U4) => ds.read_raw::<f32>()?,
-            TypeDescriptor::Float(FloatSize::U8) => ds.read_raw::<f64>()?.into_iter().map(|x| x as f32).collect(),
-            other => bail!("{key}: expected f32 or f64, found {other}"),
-        };
-        Ok((shape[0], shape[1], v))
-    }
-
-    fn flag_key(file: &hdf5::File, key: &str, n: usize) -> anyhow::Result<Vec<bool>> {
-        if !file.link_exists(key) {
-            return Ok(vec![false; n]);
-        }
-        let ds = file.dataset(key)?;
-        ensure!(ds.shape() == [n], "{key}: expected shape [{n}], found {:?}", ds.shape());
-        Ok(match ds.dtype()?.to_descriptor()? {
-            TypeDescriptor::Boolean => ds.read_raw::<FlagByte>()?.into_iter().map(|b| b.0 != 0).collect(),
-            TypeDescriptor::Integer(_) | TypeDescriptor::Unsigned(_) => {
-                ds.read_raw::<i64>()?.into_iter().map(|x| x != 0).collect()
-            }
-            other => bail!("{key}: expected bool or an integer type, found {other}"),
-        })
-    }
-
-    pub(super) fn read(path: &Path) -> anyhow::Result<Dataset> {
-        std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
-        let file = hdf5::File::open(path).with_context(|| format!("{} is not an HDF5 file", path.display()))?;
-        let (n, obs_dim, observations) = floats(&file, "observations")?;
-        let (na, act_dim, actions) = floats(&file, "actions")?;
-        ensure!(na == n, "actions has {na} rows, observations {n}");
-        let t = flag_key(&file, "timeouts", n)?;
-        let d = flag_key(&file, "terminals", n)?;
-        Ok(Dataset { obs_dim, act_dim, observations, actions, ends: t.iter().zip(&d).map(|(a, b)| *a || *b).collect() })
-    }
+    let d = diar_d4rl::read(path, &diar_d4rl::Keys::POLICY).with_context(|| format!("reading {}", path.display()))?;
+    let ends = d.ends();
+    Ok(Dataset { obs_dim: d.obs_dim, act_dim: d.act_dim, observations: d.observations, actions: d.actions, ends })
 }
 
 #[cfg(test)]
@@ -235,5 +181,20 @@ mod tests {
         assert_eq!(d.ends, vec![false, true]);
         std::fs::write(&p, r#"{"observations": [[1,2],[3]], "actions": [[0],[0]]}"#).unwrap();
         assert!(load(&p).unwrap_err().to_string().contains("observations[1]"));
+    }
+
+    /// The HDF5 reader's checks (diar-d4rl) reach the CLI naming the file and the key.
+    #[cfg(feature = "hdf5")]
+    #[test]
+    fn hdf5_errors_name_the_file_and_the_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("d.hdf5");
+        let w = diar_d4rl::Writer::create(&p).unwrap();
+        w.floats("observations", &[3, 2], &[0.0; 6]).unwrap().floats("actions", &[2, 1], &[0.0; 2]).unwrap();
+        w.finish().unwrap();
+        let msg = format!("{:#}", load(&p).unwrap_err());
+        assert!(msg.contains("d.hdf5") && msg.contains("`actions`: 2 rows"), "{msg}");
+        std::fs::write(&p, b"not hdf5").unwrap();
+        assert!(format!("{:#}", load(&p).unwrap_err()).contains("not a readable HDF5 file"));
     }
 }

@@ -114,7 +114,7 @@ async fn replay_a_d4rl_hdf5_file() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("maze2d-tiny.hdf5");
     {
-        let f = hdf5::File::create(&p).unwrap();
+        let f = diar_d4rl::hdf5::File::create(&p).unwrap();
         let obs: Vec<f32> = (0..40).flat_map(common::obs_at).collect();
         let acts: Vec<f64> = (0..40).flat_map(|_| [0.2f64, -0.2]).collect();
         let timeouts: Vec<bool> = (0..40).map(|t| t == 14).collect();

@@ -2,18 +2,7 @@
 
 use super::error::DataError;
 
-/// D4RL key of the observations.
-pub const KEY_OBSERVATIONS: &str = "observations";
-/// D4RL key of the actions.
-pub const KEY_ACTIONS: &str = "actions";
-/// D4RL key of the rewards.
-pub const KEY_REWARDS: &str = "rewards";
-/// D4RL key of the terminal flags.
-pub const KEY_TERMINALS: &str = "terminals";
-/// D4RL key of the time-out flags.
-pub const KEY_TIMEOUTS: &str = "timeouts";
-/// D4RL key of the per-step goals (maze2d: the waypoint controller's navigation target).
-pub const KEY_GOALS: &str = "infos/goal";
+pub use diar_d4rl::{KEY_ACTIONS, KEY_GOALS, KEY_OBSERVATIONS, KEY_REWARDS, KEY_TERMINALS, KEY_TIMEOUTS};
 
 /// An offline dataset of N steps, in D4RL's layout: step t is (s_t, a_t, r_t, terminal_t,
 /// timeout_t), where r_t is the reward for taking a_t in s_t.
@@ -64,7 +53,7 @@ fn rows(key: &str, len: usize, width: usize) -> Result<usize, DataError> {
 }
 
 /// Fails on the first non-finite value of a (rows, width) buffer.
-pub(crate) fn check_finite(key: &str, values: &[f32], width: usize) -> Result<(), DataError> {
+fn check_finite(key: &str, values: &[f32], width: usize) -> Result<(), DataError> {
     match values.iter().position(|v| !v.is_finite()) {
         None => Ok(()),
         Some(i) => Err(DataError::NonFinite {
