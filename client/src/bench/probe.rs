@@ -237,11 +237,30 @@ mod tests {
         assert_eq!(watched(text)["ended_expired"], 7.0);
     }
 
+    /// On Linux the probe reads this process's memory and sees it grow by a touched 64 MiB.
+    #[cfg(target_os = "linux")]
     #[test]
-    fn reads_own_rss() {
-        if cfg!(target_os = "linux") {
-            let (rss, hwm) = rss_kib(std::process::id()).unwrap();
-            assert!(rss > 0 && hwm >= rss);
+    fn reads_own_rss_and_sees_it_grow() {
+        const MIB: u64 = 1024;
+        let (rss, hwm) = rss_kib(std::process::id()).expect("/proc/self/status has VmRSS");
+        assert!(rss > 0 && hwm >= rss, "VmRSS {rss} KiB, VmHWM {hwm} KiB");
+        // Write every page so it becomes resident (an untouched allocation may not be).
+        let mut buf = vec![0u8; 64 << 20];
+        for page in buf.chunks_mut(4096) {
+            page[0] = 1;
         }
+        std::hint::black_box(&mut buf);
+        let (after, hwm_after) = rss_kib(std::process::id()).unwrap();
+        // Other tests of this binary run alongside and may free memory meanwhile: ask for 48 of 64 MiB.
+        assert!(after >= rss + 48 * MIB, "VmRSS {rss} KiB -> {after} KiB after touching 64 MiB");
+        assert!(hwm_after >= after);
+        drop(buf);
+    }
+
+    /// Off Linux there is no `/proc`: the documented `None`.
+    #[cfg(not(target_os = "linux"))]
+    #[test]
+    fn rss_is_none_off_linux() {
+        assert_eq!(rss_kib(std::process::id()), None);
     }
 }
