@@ -143,10 +143,11 @@ fn load_hdf5(path: &Path) -> anyhow::Result<Dataset> {
     )
 }
 
-/// D4RL's observations and actions, and the segment flags when present, through `diar-d4rl`.
+/// D4RL's observations and actions, and the segment flags when present, through `diar-d4rl`
+/// (its errors name the file and the key).
 #[cfg(feature = "hdf5")]
 fn load_hdf5(path: &Path) -> anyhow::Result<Dataset> {
-    let d = diar_d4rl::read(path, &diar_d4rl::Keys::POLICY).with_context(|| format!("reading {}", path.display()))?;
+    let d = diar_d4rl::read(path, &diar_d4rl::Keys::POLICY)?;
     let ends = d.ends();
     Ok(Dataset { obs_dim: d.obs_dim, act_dim: d.act_dim, observations: d.observations, actions: d.actions, ends })
 }

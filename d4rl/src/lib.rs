@@ -4,17 +4,19 @@
 //! `diar::data::d4rl` (training data, feature `hdf5` there) and `diar-client replay` (feature
 //! `hdf5` there) both read through [`read`], each asking for the [`Keys`] it needs.
 //!
-//! * Key names ([`KEY_OBSERVATIONS`], ...): always available, also without the HDF5 library.
-//! * [`read`], [`Writer`], [`D4rlError`] (feature `hdf5`, on by default): `observations`
+//! * Key names ([`KEY_OBSERVATIONS`], ...) and [`DataError`], the error type of D4RL-format data
+//!   (also the core crate's `diar::data::DataError`): always available, also without the HDF5
+//!   library.
+//! * [`read`] and [`Writer`] (feature `hdf5`, on by default): `observations`
 //!   (N, obs_dim) and `actions` (N, act_dim) are always required; `rewards` (N,), `terminals`
 //!   (N,), `timeouts` (N,) and `infos/goal` (N, goal_dim) as [`Keys`] says. Other keys
 //!   (`infos/qpos`, attributes, ...) are ignored.
 //!
 //! Accepted element types: f32 or f64 for the float arrays (f64 is narrowed to f32, and a value
-//! that does not fit becomes a [`D4rlError::NonFinite`]); for the flags, HDF5/h5py booleans
+//! that does not fit becomes a [`DataError::NonFinite`]); for the flags, HDF5/h5py booleans
 //! (any stored byte, non-zero is true) or any signed or unsigned integer width (non-zero is
-//! true). Every error names its key; none names the file, which the caller adds (the core crate
-//! wraps it in `DataError::InFile`, the client in an error context).
+//! true). Every error of [`read`] and [`Writer`] is a [`DataError::InFile`] naming the file,
+//! around a variant naming the key.
 //!
 //! The `hdf5` crate is re-exported as [`hdf5`] so callers can write extra keys or fixtures
 //! without depending on it themselves.
@@ -35,15 +37,13 @@ pub const KEY_TIMEOUTS: &str = "timeouts";
 /// target).
 pub const KEY_GOALS: &str = "infos/goal";
 
-#[cfg(feature = "hdf5")]
 mod error;
 #[cfg(feature = "hdf5")]
 mod read;
 #[cfg(feature = "hdf5")]
 mod write;
 
-#[cfg(feature = "hdf5")]
-pub use error::D4rlError;
+pub use error::DataError;
 #[cfg(feature = "hdf5")]
 pub use hdf5;
 #[cfg(feature = "hdf5")]

@@ -5,12 +5,12 @@ use std::path::Path;
 
 use hdf5::types::{FloatSize, TypeDescriptor};
 
-use crate::{D4rlError, KEY_ACTIONS, KEY_GOALS, KEY_OBSERVATIONS, KEY_REWARDS, KEY_TERMINALS, KEY_TIMEOUTS};
+use crate::{DataError, KEY_ACTIONS, KEY_GOALS, KEY_OBSERVATIONS, KEY_REWARDS, KEY_TERMINALS, KEY_TIMEOUTS};
 
 /// Whether [`read`] reads a key.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Need {
-    /// Read it; its absence is a [`D4rlError::MissingKey`].
+    /// Read it; its absence is a [`DataError::MissingKey`].
     Required,
     /// Read it when the file has it.
     Optional,
@@ -114,28 +114,33 @@ struct Array {
 
 impl Array {
     /// Opens `key` and checks its rank.
-    fn open(file: &hdf5::File, key: &'static str, rank: usize) -> Result<Self, D4rlError> {
+    fn open(file: &hdf5::File, key: &'static str, rank: usize) -> Result<Self, DataError> {
         if !file.link_exists(key) {
-            return Err(D4rlError::MissingKey { key: key.into() });
+            return Err(DataError::MissingKey { key: key.into() });
         }
-        let ds = file.dataset(key).map_err(D4rlError::hdf5(key))?;
+        let ds = file.dataset(key).map_err(|e| DataError::hdf5(key, e))?;
         let shape = ds.shape();
         if shape.len() != rank {
-            return Err(D4rlError::Rank { key: key.into(), expected: rank, shape });
+            return Err(DataError::Rank { key: key.into(), expected: rank, shape });
         }
         Ok(Self { key, ds, shape })
     }
 
     /// Opens `key` as `need` says, checking its rank and that it has `rows` rows.
-    fn open_rows(file: &hdf5::File, key: &'static str, rank: usize, rows: usize, need: Need) -> Result<Option<Self>, D4rlError> {
+    fn open_rows(file: &hdf5::File, key: &'static str, rank: usize, rows: usize, need: Need) -> Result<Option<Self>, DataError> {
         if need == Need::Skip || (need == Need::Optional && !file.link_exists(key)) {
             return Ok(None);
         }
         let a = Self::open(file, key, rank)?;
         if a.shape[0] != rows {
-            return Err(D4rlError::LengthMismatch { key: key.into(), expected: rows, found: a.shape[0] });
+            return Err(DataError::LengthMismatch { key: key.into(), expected: rows, found: a.shape[0] });
         }
         Ok(Some(a))
+    }
+
+    /// Maps an HDF5 library error on this key.
+    fn failed(&self) -> impl Fn(hdf5::Error) -> DataError + '_ {
+        |e| DataError::hdf5(self.key, e)
     }
 
     /// Values per row.
@@ -143,28 +148,28 @@ impl Array {
         self.shape.get(1).copied().unwrap_or(1)
     }
 
-    fn descriptor(&self) -> Result<TypeDescriptor, D4rlError> {
-        self.ds.dtype().and_then(|t| t.to_descriptor()).map_err(D4rlError::hdf5(self.key))
+    fn descriptor(&self) -> Result<TypeDescriptor, DataError> {
+        self.ds.dtype().and_then(|t| t.to_descriptor()).map_err(self.failed())
     }
 
     /// The values as f32 (f64 narrowed), failing on the first non-finite one.
-    fn floats(&self) -> Result<Vec<f32>, D4rlError> {
+    fn floats(&self) -> Result<Vec<f32>, DataError> {
         let (values, stored): (Vec<f32>, Option<Vec<f64>>) = match self.descriptor()? {
-            TypeDescriptor::Float(FloatSize::U4) => (self.ds.read_raw::<f32>().map_err(D4rlError::hdf5(self.key))?, None),
+            TypeDescriptor::Float(FloatSize::U4) => (self.ds.read_raw::<f32>().map_err(self.failed())?, None),
             TypeDescriptor::Float(FloatSize::U8) => {
-                let wide = self.ds.read_raw::<f64>().map_err(D4rlError::hdf5(self.key))?;
+                let wide = self.ds.read_raw::<f64>().map_err(self.failed())?;
                 (wide.iter().map(|&x| x as f32).collect(), Some(wide))
             }
             other => return Err(self.dtype(other, "f32 or f64")),
         };
         let Some(i) = values.iter().position(|x| !x.is_finite()) else { return Ok(values) };
         let (w, value) = (self.width().max(1), stored.map_or(values[i] as f64, |s| s[i]));
-        Err(D4rlError::NonFinite { key: self.key.into(), row: i / w, col: i % w, value })
+        Err(DataError::NonFinite { key: self.key.into(), row: i / w, col: i % w, value })
     }
 
     /// The values as flags (bool or any integer width; non-zero is true).
-    fn flags(&self) -> Result<Vec<bool>, D4rlError> {
-        let err = D4rlError::hdf5(self.key);
+    fn flags(&self) -> Result<Vec<bool>, DataError> {
+        let err = self.failed();
         Ok(match self.descriptor()? {
             TypeDescriptor::Boolean => self.ds.read_raw::<FlagByte>().map_err(err)?.into_iter().map(|b| b.0 != 0).collect(),
             TypeDescriptor::Integer(_) | TypeDescriptor::Unsigned(_) => {
@@ -174,25 +179,29 @@ impl Array {
         })
     }
 
-    fn dtype(&self, found: TypeDescriptor, expected: &str) -> D4rlError {
-        D4rlError::Dtype { key: self.key.into(), found: found.to_string(), expected: expected.into() }
+    fn dtype(&self, found: TypeDescriptor, expected: &str) -> DataError {
+        DataError::Dtype { key: self.key.into(), found: found.to_string(), expected: expected.into() }
     }
 }
 
 /// Reads a D4RL-format HDF5 file into memory: `observations` and `actions` (2-D, equal N ≥ 1)
 /// and the keys `keys` asks for (1-D rewards and flags, 2-D goals, N rows each). Every array's
 /// presence, rank and N are checked before any values are read; then element types and
-/// finiteness.
-pub fn read(path: impl AsRef<Path>, keys: &Keys) -> Result<D4rlData, D4rlError> {
+/// finiteness. Errors are [`DataError::InFile`] naming `path`.
+pub fn read(path: impl AsRef<Path>, keys: &Keys) -> Result<D4rlData, DataError> {
     let path = path.as_ref();
+    read_file(path, keys).map_err(|e| e.in_file(path))
+}
+
+fn read_file(path: &Path, keys: &Keys) -> Result<D4rlData, DataError> {
     // Distinguish "cannot open" (I/O) from "not HDF5" before the HDF5 library sees the path.
     std::fs::File::open(path)?;
-    let file = hdf5::File::open(path).map_err(|e| D4rlError::NotHdf5 { reason: e.to_string() })?;
+    let file = hdf5::File::open(path).map_err(|e| DataError::NotHdf5 { reason: e.to_string() })?;
 
     let obs = Array::open(&file, KEY_OBSERVATIONS, 2)?;
     let n = obs.shape[0];
     if n == 0 {
-        return Err(D4rlError::Empty { key: KEY_OBSERVATIONS.into() });
+        return Err(DataError::Empty { key: KEY_OBSERVATIONS.into() });
     }
     let open = |key, rank, need| Array::open_rows(&file, key, rank, n, need);
     let act = open(KEY_ACTIONS, 2, Need::Required)?.expect("a required key is opened or an error");
@@ -210,6 +219,6 @@ pub fn read(path: impl AsRef<Path>, keys: &Keys) -> Result<D4rlData, D4rlError> 
         rewards: rewards.map(|a| a.floats()).transpose()?,
         terminals: terminals.map(|a| a.flags()).transpose()?,
         timeouts: timeouts.map(|a| a.flags()).transpose()?,
-        goals: goals.map(|a| Ok::<_, D4rlError>((a.width(), a.floats()?))).transpose()?,
+        goals: goals.map(|a| Ok::<_, DataError>((a.width(), a.floats()?))).transpose()?,
     })
 }

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use diar_d4rl::{D4rlError, KEY_GOALS, Keys, Writer, hdf5, read};
+use diar_d4rl::{DataError, KEY_GOALS, Keys, Writer, hdf5, read};
 
 const N: usize = 5;
 
@@ -59,7 +59,7 @@ fn accepts_f64_and_integer_flags_and_optional_keys() {
     assert_eq!(d.observations, [0.5; N]);
     assert_eq!((d.terminals.as_ref(), d.ends()), (None, vec![false, false, true, false, false]));
     let err = read(&path, &Keys::FULL).unwrap_err();
-    assert!(matches!(&err, D4rlError::MissingKey { key } if key == "rewards"), "{err}");
+    assert!(matches!(err.cause(), DataError::MissingKey { key } if key == "rewards"), "{err}");
 }
 
 /// One malformed file per check, each error naming its key.
@@ -77,13 +77,13 @@ fn rejects_malformed_files_naming_the_key() {
     drop(f);
     let full = Keys::FULL;
     let err = read(&path, &full).unwrap_err();
-    assert!(matches!(&err, D4rlError::Rank { key, expected: 1, shape } if key == "rewards" && shape == &[N, 1]), "{err}");
-    assert!(err.to_string().contains("`rewards`"), "{err}");
+    assert!(matches!(err.cause(), DataError::Rank { key, expected: 1, shape } if key == "rewards" && shape == &[N, 1]), "{err}");
+    assert!(err.to_string().contains("`rewards`") && err.to_string().contains("complete.hdf5"), "{err}");
     let err = read(&path, &Keys { rewards: diar_d4rl::Need::Skip, ..full }).unwrap_err();
-    assert!(matches!(&err, D4rlError::LengthMismatch { key, expected: N, found } if key == "timeouts" && *found == N - 1), "{err}");
+    assert!(matches!(err.cause(), DataError::LengthMismatch { key, expected: N, found } if key == "timeouts" && *found == N - 1), "{err}");
     // Element types are checked after every shape: terminals' f32 shows once timeouts is skipped.
     let err = read(&path, &Keys { rewards: diar_d4rl::Need::Skip, timeouts: diar_d4rl::Need::Skip, ..full }).unwrap_err();
-    assert!(matches!(&err, D4rlError::Dtype { key, .. } if key == "terminals"), "{err}");
+    assert!(matches!(err.cause(), DataError::Dtype { key, .. } if key == "terminals"), "{err}");
     assert_eq!(err.key(), Some("terminals"));
 
     let big = tmp.path().join("big.hdf5");
@@ -92,13 +92,13 @@ fn rejects_malformed_files_naming_the_key() {
     f.new_dataset::<f64>().shape([N, 1]).create("actions").unwrap().write_raw(&[0.0, 0.0, 1e300, 0.0, 0.0]).unwrap();
     drop(f);
     let err = read(&big, &Keys::POLICY).unwrap_err();
-    assert!(matches!(&err, D4rlError::NonFinite { key, row: 2, col: 0, value } if key == "actions" && *value == 1e300), "{err}");
+    assert!(matches!(err.cause(), DataError::NonFinite { key, row: 2, col: 0, value } if key == "actions" && *value == 1e300), "{err}");
 
     let empty = tmp.path().join("empty.hdf5");
     let w = Writer::create(&empty).unwrap();
     w.floats("observations", &[0, 2], &[]).unwrap();
     w.finish().unwrap();
-    assert!(matches!(read(&empty, &Keys::POLICY).unwrap_err(), D4rlError::Empty { .. }));
+    assert!(matches!(read(&empty, &Keys::POLICY).unwrap_err().cause(), DataError::Empty { .. }));
 }
 
 #[test]
@@ -106,10 +106,13 @@ fn not_hdf5_absent_and_unwritable_files() {
     let tmp = tempfile::tempdir().unwrap();
     let bogus = tmp.path().join("bogus.hdf5");
     std::fs::write(&bogus, b"observations,actions\n1,2\n").unwrap();
-    assert!(matches!(read(&bogus, &Keys::POLICY).unwrap_err(), D4rlError::NotHdf5 { .. }));
+    let err = read(&bogus, &Keys::POLICY).unwrap_err();
+    assert!(matches!(err.cause(), DataError::NotHdf5 { .. }), "{err}");
+    assert_eq!(err.path(), Some(bogus.as_path()));
     let err = read(tmp.path().join("absent.hdf5"), &Keys::POLICY).unwrap_err();
-    assert!(matches!(err, D4rlError::Io { .. }) && err.key().is_none(), "{err}");
+    assert!(matches!(err.cause(), DataError::Io { .. }) && err.key().is_none(), "{err}");
+    assert!(err.to_string().contains("absent.hdf5"), "{err}");
     let err = Writer::create(tmp.path().join("no-such-dir/out.hdf5")).unwrap_err();
-    assert!(matches!(&err, D4rlError::Hdf5 { key, .. } if key.is_empty()), "{err}");
+    assert!(matches!(err.cause(), DataError::Hdf5 { key, .. } if key.is_empty()), "{err}");
     assert!(!err.to_string().contains("``"), "{err}");
 }

@@ -7,35 +7,18 @@
 //! Accepted element types: f32 or f64 for the float arrays (f64 is narrowed to f32, and a value
 //! that does not fit becomes a [`DataError::NonFinite`]); for the flags, HDF5/h5py booleans, or any
 //! signed or unsigned integer width (non-zero is true). Every error is a [`DataError::InFile`]
-//! naming the file, around a variant naming the key.
+//! naming the file, around a variant naming the key (the reader's own errors already come so).
 //!
 //! The `hdf5` crate is re-exported as [`hdf5`] so callers can write extra keys or fixtures
 //! without depending on it themselves.
 
 use std::path::Path;
 
-use diar_d4rl::{D4rlError, Keys, Writer};
+use diar_d4rl::{Keys, Writer};
 pub use diar_d4rl::hdf5;
 
 use super::dataset::{Dataset, KEY_ACTIONS, KEY_GOALS, KEY_OBSERVATIONS, KEY_REWARDS, KEY_TERMINALS, KEY_TIMEOUTS};
-use super::error::DataError;
-
-/// The reader's errors are the data pipeline's variants of the same name.
-impl From<D4rlError> for DataError {
-    fn from(e: D4rlError) -> Self {
-        match e {
-            D4rlError::Empty { key } => Self::Empty { key },
-            D4rlError::LengthMismatch { key, expected, found } => Self::LengthMismatch { key, expected, found },
-            D4rlError::NonFinite { key, row, col, value } => Self::NonFinite { key, row, col, value },
-            D4rlError::MissingKey { key } => Self::MissingKey { key },
-            D4rlError::Rank { key, expected, shape } => Self::Rank { key, expected, shape },
-            D4rlError::Dtype { key, found, expected } => Self::Dtype { key, found, expected },
-            D4rlError::NotHdf5 { reason } => Self::NotHdf5 { reason },
-            D4rlError::Hdf5 { key, reason } => Self::Hdf5 { key, reason },
-            D4rlError::Io { source } => Self::Io { source },
-        }
-    }
-}
+use super::DataError;
 
 fn read_file(path: &Path) -> Result<Dataset, DataError> {
     let d = diar_d4rl::read(path, &Keys::FULL)?;
@@ -65,7 +48,7 @@ fn write_file(path: &Path, data: &Dataset) -> Result<(), DataError> {
     if let (Some(goal_dim), Some(goals)) = (data.goal_dim(), data.goals()) {
         w.floats(KEY_GOALS, &[n, goal_dim], goals)?;
     }
-    Ok(w.finish()?)
+    w.finish()
 }
 
 /// Writes `data` as a D4RL-format HDF5 file (created or truncated): f32 arrays, h5py-compatible

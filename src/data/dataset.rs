@@ -1,7 +1,6 @@
 //! The in-memory offline dataset.
 
-use super::error::DataError;
-
+use diar_d4rl::DataError;
 pub use diar_d4rl::{KEY_ACTIONS, KEY_GOALS, KEY_OBSERVATIONS, KEY_REWARDS, KEY_TERMINALS, KEY_TIMEOUTS};
 
 /// An offline dataset of N steps, in D4RL's layout: step t is (s_t, a_t, r_t, terminal_t,

@@ -19,13 +19,13 @@
 #[cfg(feature = "hdf5")]
 pub mod d4rl;
 mod dataset;
-mod error;
 mod segment;
 mod split;
 mod stats;
 
 pub use dataset::{Dataset, KEY_ACTIONS, KEY_GOALS, KEY_OBSERVATIONS, KEY_REWARDS, KEY_TERMINALS, KEY_TIMEOUTS};
-pub use error::DataError;
+/// The error type of D4RL-format data, shared with the `diar-d4rl` reader.
+pub use diar_d4rl::DataError;
 pub use segment::{SegmentBatch, SegmentIndex, SegmentTensors};
 pub use split::{SplitMode, trajectories};
 pub use stats::{STD_FLOOR, Statistics};

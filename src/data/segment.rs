@@ -19,7 +19,7 @@
 use candle_core::{Device, Tensor};
 
 use super::dataset::Dataset;
-use super::error::DataError;
+use super::DataError;
 use super::split::{SplitMode, trajectories};
 
 /// The valid segment starts of a dataset for one horizon, discount and split mode.

@@ -14,12 +14,17 @@ use super::run::{Pacer, Run};
 use super::tally::Tally;
 use crate::{BatchEpisodes, ClientError, DiarClient, pb};
 
-/// One task's own state: its counts, observation generator and pacer.
+/// One task's own state: its counts, observation generator and pacer, and how many episodes it
+/// opened.
 struct Task {
     run: Arc<Run>,
     t: Tally,
     rng: StdRng,
     pace: Pacer,
+    /// The task's index.
+    index: u64,
+    /// Episodes opened so far.
+    opened: u64,
 }
 
 impl Task {
@@ -28,7 +33,30 @@ impl Task {
         let mut rng = run.rng(i);
         tokio::time::sleep_until(run.start_of(i, n).into()).await;
         let pace = Pacer::new(&run, &mut rng);
-        Self { run, t: Tally::default(), rng, pace }
+        Self { run, t: Tally::default(), rng, pace, index: i, opened: 0 }
+    }
+
+    /// The StartEpisode request of the next episode; its seed derives from the task and the
+    /// episode's number, so a failed start is retried with the same seed.
+    fn start_request(&self) -> pb::StartEpisodeRequest {
+        self.run.start_request(self.run.cfg.seed.wrapping_add(self.index << 32 | self.opened))
+    }
+
+    /// Awaits the opening of the next episode: counts it and returns it with whether it is to be
+    /// abandoned at its end; or counts the failure, pauses and returns `None`.
+    async fn open<E>(&mut self, open: impl Future<Output = Result<E, ClientError>>) -> Option<(E, bool)> {
+        match open.await {
+            Ok(episode) => {
+                let abandon = self.run.abandons(self.opened);
+                self.opened += 1;
+                self.t.episodes_started += 1;
+                Some((episode, abandon))
+            }
+            Err(e) => {
+                self.failed(&e).await;
+                None
+            }
+        }
     }
 
     /// Waits for the next slot, then takes one call from the budget; false once the run is over.
@@ -79,19 +107,9 @@ fn retried(e: &ClientError) -> bool {
 /// Task `task` of `tasks` in unary mode: one Act call per step.
 pub(super) async fn unary(client: DiarClient, run: Arc<Run>, task: u64, tasks: u64) -> Tally {
     let mut w = Task::start(run, task, tasks).await;
-    let mut k = 0u64;
     'episodes: while w.run.running() {
-        let start = w.run.start_request(w.run.cfg.seed.wrapping_add(task << 32 | k));
-        let id = match client.start_episode(start).await {
-            Ok(s) => s.episode_id,
-            Err(e) => {
-                w.failed(&e).await;
-                continue;
-            }
-        };
-        let abandon = w.run.abandons(k);
-        k += 1;
-        w.t.episodes_started += 1;
+        let Some((started, abandon)) = w.open(client.start_episode(w.start_request())).await else { continue };
+        let id = started.episode_id;
         let mut step = 0u64;
         let mut obs = w.observation();
         while step < w.run.cfg.steps_per_episode && w.next_call().await {
@@ -120,19 +138,8 @@ pub(super) async fn unary(client: DiarClient, run: Arc<Run>, task: u64, tasks: u
 /// Task `task` of `tasks` in stream mode: one StreamEpisode call per episode.
 pub(super) async fn stream(client: DiarClient, run: Arc<Run>, task: u64, tasks: u64) -> Tally {
     let mut w = Task::start(run, task, tasks).await;
-    let mut k = 0u64;
     'episodes: while w.run.running() {
-        let start = w.run.start_request(w.run.cfg.seed.wrapping_add(task << 32 | k));
-        let mut s = match client.stream(start, None).await {
-            Ok(s) => s,
-            Err(e) => {
-                w.failed(&e).await;
-                continue;
-            }
-        };
-        let abandon = w.run.abandons(k);
-        k += 1;
-        w.t.episodes_started += 1;
+        let Some((mut s, abandon)) = w.open(client.stream(w.start_request(), None)).await else { continue };
         while s.step() < w.run.cfg.steps_per_episode && w.next_call().await {
             let obs = w.observation();
             let at = Instant::now();
