@@ -1,10 +1,11 @@
-//! The data pipeline's error type.
+//! [`DataError`]: the one error type of D4RL-format data, shared by this crate's reader and
+//! writer and by the core crate's data pipeline (re-exported there as `diar::data::DataError`,
+//! which converts into `diar::Error` with `?`; the two index variants are raised only there).
 //!
 //! Every variant that concerns a dataset array names its key, spelled as in a D4RL file
 //! (`observations`, `actions`, `rewards`, `terminals`, `timeouts`, `infos/goal`). Errors raised
 //! while reading or writing a file are wrapped once in [`DataError::InFile`], which names the
-//! file; [`DataError::cause`] strips that wrapper. A `DataError` converts into the crate's
-//! [`crate::Error`] (variant `Data`) with `?`.
+//! file; [`DataError::cause`] strips that wrapper.
 
 use std::path::{Path, PathBuf};
 
@@ -102,7 +103,7 @@ pub enum DataError {
         #[from]
         source: std::io::Error,
     },
-    /// A segment or split parameter is out of range (horizon 0, γ outside [0, 1], ...).
+    /// A segment or split parameter is out of range (raised by the core crate's segment index) (horizon 0, γ outside [0, 1], ...).
     #[error("invalid parameter `{name}`: {reason}")]
     InvalidParameter {
         /// The parameter.
@@ -110,7 +111,8 @@ pub enum DataError {
         /// What is wrong.
         reason: String,
     },
-    /// A segment id passed to a gather is not below the number of segments.
+    /// A segment id passed to a gather is not below the number of segments (raised by the core
+    /// crate's segment index).
     #[error("segment id {id} out of range (index holds {len} segments)")]
     SegmentOutOfRange {
         /// The id.
@@ -172,5 +174,11 @@ impl DataError {
             | Self::Hdf5 { key, .. } => Some(key.as_str()).filter(|k| !k.is_empty()),
             _ => None,
         }
+    }
+
+    /// An HDF5 library error on `key` ("" for the file).
+    #[cfg(feature = "hdf5")]
+    pub(crate) fn hdf5(key: &str, e: hdf5::Error) -> Self {
+        Self::Hdf5 { key: key.into(), reason: e.to_string() }
     }
 }
