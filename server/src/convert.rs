@@ -9,7 +9,7 @@ use diar::diffusion::{SamplerConfig, Schedule, Variance};
 use diar::planner::{EpisodeOptions, Mode, Plan, ReplanReason};
 
 use crate::episodes::{EpisodeEntry, LatencySummary, StepOutcome, lock};
-use crate::models::{LoadedModel, Outcome, ReloadEntry, ReloadReport};
+use crate::registry::{LoadedModel, Outcome, ReloadEntry, ReloadReport};
 use crate::pb;
 use crate::status::ServeError;
 

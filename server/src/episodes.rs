@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use diar::planner::{Decision, Episode, EpisodeCounters, EpisodeOptions, ReplanReason};
 
 use crate::metrics::Metrics;
-use crate::models::LoadedModel;
+use crate::registry::LoadedModel;
 use crate::status::ServeError;
 
 /// Locks a mutex, recovering the data of a poisoned one (episode state is only committed after

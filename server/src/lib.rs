@@ -5,7 +5,7 @@
 //! `/metrics` on its own port.
 //!
 //! Layout: [`config`] (flags, env, TOML), [`pb`] (generated), [`convert`] (wire ↔ core, validation),
-//! [`status`] (the one error → status mapping), [`models`] (bundle registry and reload),
+//! [`status`] (the one error → status mapping), [`registry`] (bundle registry and reload),
 //! [`episodes`] (episode table, TTL), [`worker`] (inference threads, request coalescing),
 //! [`service`] (handlers), [`limits`] (oversized messages), [`health`], [`metrics`], [`shutdown`]
 //! (signals).
@@ -21,8 +21,8 @@ pub mod episodes;
 pub mod health;
 pub mod limits;
 pub mod metrics;
-pub mod models;
 pub mod pb;
+pub mod registry;
 pub mod service;
 pub mod shutdown;
 pub mod status;
@@ -44,7 +44,7 @@ pub use config::Config;
 use crate::episodes::EpisodeStore;
 use crate::health::Health;
 use crate::metrics::Metrics;
-use crate::models::{Outcome, Registry};
+use crate::registry::{Outcome, Registry};
 use crate::pb::admin_service_server::AdminServiceServer;
 use crate::pb::policy_service_server::PolicyServiceServer;
 use crate::service::{AdminSvc, Gate, PolicySvc, Shared};

@@ -36,7 +36,7 @@ use tracing::Span;
 
 use crate::episodes::{EpisodeCore, EpisodeEntry, InFlight, StepOutcome, lock};
 use crate::metrics::Metrics;
-use crate::models::LoadedModel;
+use crate::registry::LoadedModel;
 use crate::status::ServeError;
 
 /// Worker settings.

@@ -20,7 +20,7 @@ pub use policy::PolicySvc;
 use crate::config::{Config, Secret};
 use crate::episodes::EpisodeStore;
 use crate::metrics::Metrics;
-use crate::models::Registry;
+use crate::registry::Registry;
 use crate::status::ServeError;
 use crate::worker::WorkerPool;
 
