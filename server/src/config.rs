@@ -12,6 +12,7 @@ use std::time::Duration;
 
 use anyhow::{Context, bail};
 use clap::{CommandFactory, FromArgMatches, Parser, ValueEnum};
+use diar::DeviceChoice;
 
 /// A secret string (a bearer token) that never shows in `Debug` output or logs.
 #[derive(Clone, PartialEq, Eq)]
@@ -112,6 +113,11 @@ pub struct Config {
     /// Inference worker threads.
     #[arg(long, env = "DIAR_WORKERS", default_value_t = 1)]
     pub workers: usize,
+
+    /// Compute device for every bundle: `cpu`, `cuda` (GPU 0) or `cuda:N`. Opened once at
+    /// startup; CUDA needs a build with `--features cuda`.
+    #[arg(long, env = "DIAR_DEVICE", default_value = "cpu", value_parser = parse_device)]
+    pub device: DeviceChoice,
 
     /// Threads per tensor operation (RAYON_NUM_THREADS, when that is unset). Applied by the
     /// binary before any thread starts.
@@ -285,6 +291,11 @@ fn read_file_defaults(path: &Path) -> anyhow::Result<Vec<(String, String)>> {
     Ok(out)
 }
 
+/// Parses `cpu`, `cuda` or `cuda:N` (opening the device is left to startup).
+fn parse_device(s: &str) -> Result<DeviceChoice, String> {
+    s.parse().map_err(|e: diar::Error| e.to_string())
+}
+
 /// Parses `250ms`, `1.5s`, `10m`, `2h`, `0`, or a bare number of seconds.
 pub fn parse_duration(s: &str) -> Result<Duration, String> {
     let s = s.trim();
@@ -335,6 +346,15 @@ mod tests {
         assert_eq!((c.max_batch, c.max_episodes, c.workers), (64, 1024, 1));
         assert!(c.addr.ip().is_loopback() && c.metrics_addr.ip().is_loopback());
         assert!(c.auth_token.is_none());
+        assert_eq!(c.device, DeviceChoice::Cpu);
+    }
+
+    #[test]
+    fn device() {
+        assert_eq!(parse(None, &["--device", "cuda:1"]).unwrap().device, DeviceChoice::Cuda(1));
+        assert_eq!(parse(Some("device = \"cuda\"\n"), &[]).unwrap().device, DeviceChoice::Cuda(0));
+        let err = parse(None, &["--device", "tpu"]).unwrap_err().to_string();
+        assert!(err.contains("expected cpu, cuda or cuda:N"), "{err}");
     }
 
     #[test]

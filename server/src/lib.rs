@@ -74,10 +74,13 @@ pub async fn serve_with_listeners(
     shutdown: impl Future<Output = ()>,
 ) -> anyhow::Result<()> {
     cfg.validate()?;
+    // Opened once: every bundle, now and on reload, loads onto it.
+    let device = cfg.device.open().with_context(|| format!("opening the compute device (--device {})", cfg.device))?;
     let metrics = Metrics::new()?;
     let (health, health_svc) = Health::new().await;
     let models_dir = cfg.models_dir();
-    let registry = Registry::new(models_dir.clone(), cfg.default_model.clone(), !cfg.no_warmup, metrics.clone());
+    let registry =
+        Registry::new(models_dir.clone(), cfg.default_model.clone(), !cfg.no_warmup, device, metrics.clone());
     let worker = WorkerPool::start(
         WorkerConfig {
             workers: cfg.workers,
@@ -156,7 +159,7 @@ pub async fn serve_with_listeners(
     let mut server = tokio::spawn(router.serve_with_incoming_shutdown(incoming, async {
         let _ = grpc_stop_rx.await;
     }));
-    tracing::info!(addr = %grpc_addr, models = %models_dir.display(), "gRPC listening (NOT_SERVING until the models are loaded)");
+    tracing::info!(addr = %grpc_addr, models = %models_dir.display(), device = %cfg.device, "gRPC listening (NOT_SERVING until the models are loaded)");
 
     // Load and warm up, then serve.
     let report = state.registry.reload().await;
@@ -287,5 +290,20 @@ async fn hangup_loop(state: Arc<Shared>, mut stop: watch::Receiver<bool>) {
             }
             _ = crate::shutdown::raised(&mut stop) => return,
         }
+    }
+}
+
+#[cfg(all(test, not(feature = "cuda")))]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn an_unavailable_device_fails_startup_by_name() {
+        let args = ["diar-server", "--device", "cuda:0", "--no-metrics", "--models", "/nonexistent"];
+        let cfg = Config::try_parse_from_file_and_args(None, args, false).unwrap();
+        let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let err = serve_with_listeners(cfg, listener, None, std::future::pending()).await.unwrap_err();
+        let msg = format!("{err:#}");
+        assert!(msg.contains("--device cuda:0") && msg.contains("--features cuda"), "{msg}");
     }
 }

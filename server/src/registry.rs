@@ -5,7 +5,8 @@
 //! Each load verifies the bundle ([`Bundle::load`]) and runs warm-up passes before the new set is
 //! published; a bundle that fails is refused and the version it would have replaced keeps
 //! serving. Episodes hold an `Arc` of the model they started on, so a swap never changes a
-//! running episode's policy.
+//! running episode's policy. Every bundle, at startup and on each reload, loads onto the one
+//! device the server opened from `--device`.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -95,18 +96,27 @@ pub struct Registry {
     dir: PathBuf,
     configured_default: Option<String>,
     warmup: bool,
+    device: Device,
     current: RwLock<Arc<ModelSet>>,
     reload_lock: tokio::sync::Mutex<()>,
     metrics: Metrics,
 }
 
 impl Registry {
-    /// An empty registry over `dir` (nothing loaded until [`Registry::reload`]).
-    pub fn new(dir: PathBuf, configured_default: Option<String>, warmup: bool, metrics: Metrics) -> Self {
+    /// An empty registry over `dir` whose bundles load onto `device` (nothing loaded until
+    /// [`Registry::reload`]).
+    pub fn new(
+        dir: PathBuf,
+        configured_default: Option<String>,
+        warmup: bool,
+        device: Device,
+        metrics: Metrics,
+    ) -> Self {
         Self {
             dir,
             configured_default,
             warmup,
+            device,
             current: RwLock::new(Arc::new(ModelSet::default())),
             reload_lock: tokio::sync::Mutex::new(()),
             metrics,
@@ -135,9 +145,9 @@ impl Registry {
     pub async fn reload(&self) -> ReloadReport {
         let _guard = self.reload_lock.lock().await;
         let old = self.snapshot();
-        let (dir, warmup, old2) = (self.dir.clone(), self.warmup, Arc::clone(&old));
+        let (dir, warmup, device, old2) = (self.dir.clone(), self.warmup, self.device.clone(), Arc::clone(&old));
         let metrics = self.metrics.clone();
-        let scanned = tokio::task::spawn_blocking(move || scan(&dir, &old2, warmup, &metrics)).await;
+        let scanned = tokio::task::spawn_blocking(move || scan(&dir, &old2, warmup, &device, &metrics)).await;
         let (models, mut entries) = match scanned {
             Ok(r) => r,
             Err(e) => {
@@ -202,6 +212,7 @@ fn scan(
     dir: &Path,
     old: &ModelSet,
     warmup: bool,
+    device: &Device,
     metrics: &Metrics,
 ) -> (BTreeMap<String, Arc<LoadedModel>>, Vec<ReloadEntry>) {
     let mut models = BTreeMap::new();
@@ -244,7 +255,7 @@ fn scan(
             continue;
         }
         let started = Instant::now();
-        let loaded = load_model(&sub, warmup);
+        let loaded = load_model(&sub, warmup, device);
         let name = match &loaded {
             Ok(m) => m.name.clone(),
             Err(_) => previous.as_ref().map(|p| p.name.clone()).unwrap_or(dir_name.clone()),
@@ -302,11 +313,11 @@ fn scan(
     (models, entries)
 }
 
-/// Loads, verifies and warms up the bundle in `dir`.
-pub fn load_model(dir: &Path, warmup: bool) -> Result<LoadedModel, String> {
+/// Loads, verifies and warms up the bundle in `dir` on `device`.
+pub fn load_model(dir: &Path, warmup: bool, device: &Device) -> Result<LoadedModel, String> {
     let manifest_bytes =
         std::fs::read(dir.join(MANIFEST_FILE)).map_err(|e| format!("{}: {e}", dir.join(MANIFEST_FILE).display()))?;
-    let bundle = Bundle::load(dir, &Device::Cpu).map_err(|e| e.to_string())?;
+    let bundle = Bundle::load(dir, device).map_err(|e| e.to_string())?;
     let random_weights = bundle.manifest.has_untrained_networks();
     let planner = Arc::new(Planner::from_bundle(bundle).map_err(|e| format!("{}: {e}", dir.display()))?);
     if warmup {
