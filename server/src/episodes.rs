@@ -1,4 +1,8 @@
-//! The episode table: live episodes by id, idle-TTL reaping, and per-episode statistics.
+//! The episode table: live episodes by id, idle-TTL reaping, per-episode statistics, and the
+//! step protocol: which step index a call may ask for ([`EpisodeEntry::admit`]: the next step is
+//! computed, a retry of the last one with the same observation is replayed from the cache, any
+//! other index or an ended episode is refused) and what a decided step leaves behind
+//! ([`EpisodeEntry::record`]).
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
@@ -122,6 +126,32 @@ pub struct EpisodeCore {
     pub last: Option<(Vec<f32>, StepOutcome)>,
 }
 
+impl EpisodeCore {
+    /// The index the next decided step gets.
+    pub fn next_step(&self) -> u64 {
+        self.episode.counters().steps
+    }
+
+    /// Whether a step asking for index `step` (none: whatever is next) would be computed rather
+    /// than replayed or refused.
+    pub fn computes(&self, step: Option<u64>) -> bool {
+        step.is_none_or(|s| s == self.next_step())
+    }
+}
+
+/// What the episode says about a step before anything is computed.
+#[derive(Debug)]
+pub enum Admission {
+    /// A new step: decide it.
+    Compute,
+    /// A retry of the last decided step with the same observation: its cached answer (marked
+    /// `replayed`; the caller sets the times).
+    Replay(StepOutcome),
+    /// Refused: the episode has ended (NOT_FOUND), or the index is neither the next step nor a
+    /// retry of the last one (FAILED_PRECONDITION).
+    Reject(ServeError),
+}
+
 /// One live episode.
 #[derive(Debug)]
 pub struct EpisodeEntry {
@@ -148,6 +178,44 @@ impl EpisodeEntry {
     /// Whether the episode was ended or reaped.
     pub fn is_closed(&self) -> bool {
         self.closed.load(Ordering::Acquire)
+    }
+
+    /// Admits a step asking for index `step` with `observation`; `core` is this episode's core,
+    /// locked by the caller.
+    pub fn admit(&self, core: &EpisodeCore, step: Option<u64>, observation: &[f32]) -> Admission {
+        if self.is_closed() {
+            return Admission::Reject(ServeError::EpisodeNotFound { id: self.id.clone(), why: "ended" });
+        }
+        let Some(s) = step.filter(|_| !core.computes(step)) else { return Admission::Compute };
+        let next = core.next_step();
+        if s + 1 == next {
+            return match &core.last {
+                Some((obs, out)) if out.step == s && obs == observation => {
+                    Admission::Replay(StepOutcome { replayed: true, ..out.clone() })
+                }
+                _ => Admission::Reject(ServeError::StepMismatch(format!(
+                    "step {s} was already decided for a different observation; the next step is {next}"
+                ))),
+            };
+        }
+        Admission::Reject(ServeError::StepMismatch(match next {
+            0 => format!("got {s}, the episode's next step is 0"),
+            _ => format!("got {s}, expected {next} (the next step) or {} (a retry of the last)", next - 1),
+        }))
+    }
+
+    /// Records a decided step: caches it (with its observation) for replays in `core`, this
+    /// episode's locked core, and adds it to the statistics.
+    pub fn record(&self, core: &mut EpisodeCore, observation: &[f32], out: &StepOutcome) {
+        core.last = Some((observation.to_vec(), out.clone()));
+        let mut st = lock(&self.stats);
+        st.counters = core.episode.counters();
+        st.all.record(out.server_time);
+        if out.decision.replanned.is_some() {
+            st.replan.record(out.server_time);
+        } else {
+            st.plain.record(out.server_time);
+        }
     }
 
     /// Marks a step as queued (the reaper leaves the episode alone until it is done).

@@ -6,7 +6,7 @@
 //!
 //! Layout: [`config`] (flags, env, TOML), [`pb`] (generated), [`convert`] (wire ↔ core, validation),
 //! [`status`] (the one error → status mapping), [`registry`] (bundle registry and reload),
-//! [`episodes`] (episode table, TTL), [`worker`] (inference threads, request coalescing),
+//! [`episodes`] (episode table, TTL), [`inference`] (queue, scheduler, worker threads),
 //! [`service`] (handlers), [`limits`] (oversized messages), [`health`], [`metrics`], [`shutdown`]
 //! (signals).
 //!
@@ -19,6 +19,7 @@ pub mod config;
 pub mod convert;
 pub mod episodes;
 pub mod health;
+pub mod inference;
 pub mod limits;
 pub mod metrics;
 pub mod pb;
@@ -26,7 +27,6 @@ pub mod registry;
 pub mod service;
 pub mod shutdown;
 pub mod status;
-pub mod worker;
 
 use std::future::Future;
 use std::sync::Arc;
@@ -48,7 +48,7 @@ use crate::registry::{Outcome, Registry};
 use crate::pb::admin_service_server::AdminServiceServer;
 use crate::pb::policy_service_server::PolicyServiceServer;
 use crate::service::{AdminSvc, Gate, PolicySvc, Shared};
-use crate::worker::{WorkerConfig, WorkerPool};
+use crate::inference::{WorkerConfig, WorkerPool};
 
 /// Serves until `shutdown` resolves, then drains: health turns NOT_SERVING, new episodes are
 /// refused, in-flight calls finish (up to `drain_timeout`), open streams end with UNAVAILABLE.

@@ -22,7 +22,7 @@ use crate::episodes::EpisodeStore;
 use crate::metrics::Metrics;
 use crate::registry::Registry;
 use crate::status::ServeError;
-use crate::worker::WorkerPool;
+use crate::inference::WorkerPool;
 
 /// Everything the services share.
 #[derive(Debug)]

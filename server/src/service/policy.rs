@@ -11,7 +11,7 @@ use crate::episodes::{EpisodeEntry, StepOutcome};
 use crate::pb;
 use crate::pb::policy_service_server::PolicyService;
 use crate::status::ServeError;
-use crate::worker::ActItem;
+use crate::inference::ActItem;
 
 /// The PolicyService implementation.
 #[derive(Debug, Clone)]

@@ -1,0 +1,266 @@
+//! Batch formation: what one worker holds between passes, and what each pass decides.
+//!
+//! Each pass
+//! 1. fails the undecided steps of calls whose caller has gone or whose deadline has passed
+//!    (those are never decided, so their episodes are untouched);
+//! 2. decides every pending step the planner does not schedule to re-plan, in one forward pass
+//!    per planner (model version), chunked to `max_batch`, and answers those calls at once;
+//! 3. decides the steps scheduled to re-plan ([`Episode::scheduled_replan`]: no plan yet, or the
+//!    plan's H actions spent) in arrival order, up to `max_plan_rows` sampled latents
+//!    ([`Episode::plan_cost_rows`] each, at least one step);
+//! 4. runs one stateless plan.
+//!
+//! So a step that only executes its current plan (well under a millisecond) waits behind at most
+//! one re-plan pass, and re-plans are still batched. Revaluation re-plans cannot be known before
+//! V is evaluated, so they run with the plain steps. Only the earliest pending step of an episode
+//! is eligible in a pass, which keeps each episode's steps in arrival order; an episode another
+//! worker is deciding waits for the next pass.
+//!
+//! [`Episode::scheduled_replan`]: diar::planner::Episode::scheduled_replan
+//! [`Episode::plan_cost_rows`]: diar::planner::Episode::plan_cost_rows
+
+use std::collections::{HashSet, VecDeque};
+use std::sync::{Arc, TryLockError};
+use std::time::Instant;
+
+use tracing::Span;
+
+use super::backend::{self, StepRef};
+use super::queue::{ActItem, ActReply, Job, PlanJob, Queue, Queued};
+use crate::episodes::StepOutcome;
+use crate::metrics::Metrics;
+use crate::status::ServeError;
+
+/// Pass limits.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Limits {
+    /// Most steps per forward pass.
+    pub(super) max_batch: usize,
+    /// Latent rows per pass of scheduled re-plans.
+    pub(super) max_plan_rows: usize,
+}
+
+/// One call's steps as a worker holds them.
+struct LiveAct {
+    items: Vec<ActItem>,
+    arrived: Instant,
+    deadline: Option<Instant>,
+    span: Span,
+    reply: Option<ActReply>,
+    enqueued: Instant,
+    results: Vec<Option<Result<StepOutcome, ServeError>>>,
+}
+
+impl LiveAct {
+    fn done(&self) -> bool {
+        self.results.iter().all(Option::is_some)
+    }
+
+    /// Sends the results (once; the call must be done).
+    fn answer(&mut self) {
+        if let Some(reply) = self.reply.take() {
+            let results = std::mem::take(&mut self.results);
+            let _ = reply.send(results.into_iter().map(|r| r.expect("done. This is a bug.")).collect());
+        }
+    }
+}
+
+/// A step by position: `(call, item)` in [`Scheduler::acts`].
+type Slot = (usize, usize);
+
+/// What one worker holds between passes.
+pub(super) struct Scheduler<'a> {
+    acts: Vec<LiveAct>,
+    plans: VecDeque<(PlanJob, Instant)>,
+    queue: &'a Queue,
+    metrics: &'a Metrics,
+    limits: Limits,
+}
+
+impl<'a> Scheduler<'a> {
+    /// A scheduler holding nothing.
+    pub(super) fn new(queue: &'a Queue, metrics: &'a Metrics, limits: Limits) -> Self {
+        Self { acts: Vec::new(), plans: VecDeque::new(), queue, metrics, limits }
+    }
+
+    /// Undecided steps and plans held.
+    pub(super) fn pending(&self) -> usize {
+        self.acts.iter().map(|a| a.results.iter().filter(|r| r.is_none()).count()).sum::<usize>() + self.plans.len()
+    }
+
+    /// Takes over jobs from the queue.
+    pub(super) fn admit(&mut self, incoming: Vec<Queued>) {
+        for q in incoming {
+            match q.job {
+                Job::Act(job) => {
+                    let results = (0..job.items.len()).map(|_| None).collect();
+                    self.acts.push(LiveAct {
+                        items: job.items,
+                        arrived: job.arrived,
+                        deadline: job.deadline,
+                        span: job.span,
+                        reply: Some(job.reply),
+                        enqueued: q.enqueued,
+                        results,
+                    });
+                }
+                Job::Plan(job) => self.plans.push_back((job, q.enqueued)),
+            }
+        }
+    }
+
+    /// One pass (see the module docs); whether anything was eligible.
+    pub(super) fn pass(&mut self) -> bool {
+        self.settle();
+        let (plain, replan) = self.eligible();
+        let progressed = !plain.is_empty() || !replan.is_empty() || !self.plans.is_empty();
+        if !plain.is_empty() {
+            self.decide(&plain);
+            self.answer_finished();
+        }
+        if !replan.is_empty() {
+            let take = within_row_budget(replan, self.limits.max_plan_rows);
+            self.decide(&take);
+            self.answer_finished();
+        }
+        if let Some((job, enqueued)) = self.plans.pop_front() {
+            let waited = enqueued.elapsed();
+            self.metrics.queue_wait(waited);
+            // Out of the queue before the answer goes out, so that a client that has its answer
+            // never reads a queue depth still counting it.
+            self.queue.release(1);
+            backend::plan(job, waited);
+        }
+        self.settle();
+        progressed
+    }
+
+    /// Fails everything held (after a panic): the reply senders drop.
+    pub(super) fn fail_all(&mut self) {
+        let rows: usize = self.acts.iter().map(|a| a.items.len()).sum::<usize>() + self.plans.len();
+        self.acts.clear();
+        self.plans.clear();
+        self.queue.release(rows);
+    }
+
+    /// Answers and drops every finished call, after failing the undecided steps of calls whose
+    /// caller has gone or whose deadline has passed (never decided: their episodes are untouched).
+    fn settle(&mut self) {
+        let now = Instant::now();
+        let mut i = 0;
+        while i < self.acts.len() {
+            let a = &mut self.acts[i];
+            let gone = a.reply.as_ref().is_some_and(|r| r.is_closed());
+            let expired = a.deadline.is_some_and(|d| now >= d);
+            if !a.done() && (gone || expired) {
+                let elapsed = a.arrived.elapsed();
+                for r in a.results.iter_mut().filter(|r| r.is_none()) {
+                    *r = Some(Err(ServeError::DeadlineExceeded(elapsed)));
+                }
+            }
+            if a.done() {
+                let mut a = self.acts.swap_remove(i);
+                self.queue.release(a.items.len());
+                a.answer();
+            } else {
+                i += 1;
+            }
+        }
+        // Keep arrival order for fairness after swap_remove.
+        self.acts.sort_by_key(|a| a.enqueued);
+    }
+
+    /// Sends the answer of every call whose steps are all decided (without reordering `acts`,
+    /// so slots taken before stay valid).
+    fn answer_finished(&mut self) {
+        for a in self.acts.iter_mut().filter(|a| a.done()) {
+            a.answer();
+        }
+    }
+
+    /// The first undecided step of each episode, split into those the planner does not schedule
+    /// to re-plan and those it does, with the latter's latent-row cost. A step that will be
+    /// replayed or refused computes nothing and goes with the plain steps.
+    fn eligible(&self) -> (Vec<Slot>, Vec<(Slot, usize)>) {
+        let mut seen = HashSet::new();
+        let (mut plain, mut replan) = (Vec::new(), Vec::new());
+        for (j, a) in self.acts.iter().enumerate() {
+            for (i, item) in a.items.iter().enumerate() {
+                if a.results[i].is_some() || !seen.insert(Arc::as_ptr(&item.entry) as usize) {
+                    continue;
+                }
+                // Another worker may be deciding this episode: leave it for the next pass.
+                let core = match item.entry.core.try_lock() {
+                    Ok(core) => core,
+                    Err(TryLockError::Poisoned(p)) => p.into_inner(),
+                    Err(TryLockError::WouldBlock) => continue,
+                };
+                if core.computes(item.step) && core.episode.scheduled_replan().is_some() {
+                    replan.push(((j, i), core.episode.plan_cost_rows()));
+                } else {
+                    plain.push((j, i));
+                }
+            }
+        }
+        (plain, replan)
+    }
+
+    /// Decides `slots`: grouped by planner, in forward passes of at most `max_batch` steps.
+    fn decide(&mut self, slots: &[Slot]) {
+        let span = tracing::debug_span!("pass", steps = slots.len());
+        for &(j, _) in slots {
+            span.follows_from(self.acts[j].span.id());
+        }
+        let _enter = span.enter();
+        let planner_of = |&(j, i): &Slot| Arc::as_ptr(&self.acts[j].items[i].entry.model.planner);
+        let mut groups: Vec<Vec<Slot>> = Vec::new();
+        for slot in slots {
+            match groups.iter().position(|g| planner_of(&g[0]) == planner_of(slot)) {
+                Some(k) => groups[k].push(*slot),
+                None => groups.push(vec![*slot]),
+            }
+        }
+        for chunk in groups.iter().flat_map(|g| g.chunks(self.limits.max_batch)) {
+            let steps: Vec<StepRef<'_>> = chunk
+                .iter()
+                .map(|&(j, i)| {
+                    let a = &self.acts[j];
+                    StepRef { item: &a.items[i], arrived: a.arrived, enqueued: a.enqueued, span: &a.span }
+                })
+                .collect();
+            let results = backend::decide(&steps, self.metrics);
+            drop(steps);
+            for (&(j, i), r) in chunk.iter().zip(results) {
+                self.acts[j].results[i] = Some(r);
+            }
+        }
+    }
+}
+
+/// The scheduled re-plans of one pass: in arrival order while their rows fit `budget` (at least
+/// one).
+fn within_row_budget(replan: Vec<(Slot, usize)>, budget: usize) -> Vec<Slot> {
+    let mut rows = 0;
+    let mut take = Vec::new();
+    for (slot, cost) in replan {
+        if !take.is_empty() && rows + cost > budget {
+            break;
+        }
+        rows += cost;
+        take.push(slot);
+    }
+    take
+}
+
+#[cfg(test)]
+mod tests {
+    use super::within_row_budget;
+
+    #[test]
+    fn the_row_budget_takes_arrival_order_and_at_least_one() {
+        let replan = vec![((0, 0), 600), ((0, 1), 400), ((1, 0), 100)];
+        assert_eq!(within_row_budget(replan.clone(), 1024), vec![(0, 0), (0, 1)]);
+        assert_eq!(within_row_budget(replan.clone(), 100), vec![(0, 0)], "one step even over the budget");
+        assert_eq!(within_row_budget(replan, 4096).len(), 3);
+    }
+}
