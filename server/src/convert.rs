@@ -8,7 +8,8 @@ use diar::bundle::Manifest;
 use diar::diffusion::{SamplerConfig, Schedule, Variance};
 use diar::planner::{EpisodeOptions, Mode, Plan, ReplanReason};
 
-use crate::episodes::{EpisodeEntry, LatencySummary, StepOutcome, lock};
+use crate::episodes::{EpisodeEntry, StepOutcome, lock};
+use crate::latency::LatencySummary;
 use crate::registry::{LoadedModel, Outcome, ReloadEntry, ReloadReport};
 use crate::pb;
 use crate::status::ServeError;

@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 
 use diar::planner::{Decision, Episode, EpisodeCounters, EpisodeOptions, ReplanReason};
 
+use crate::latency::LatencyTracker;
 use crate::metrics::Metrics;
 use crate::registry::LoadedModel;
 use crate::status::ServeError;
@@ -36,72 +37,6 @@ pub struct StepOutcome {
     pub batch_size: usize,
     /// A repeat of an already-decided step.
     pub replayed: bool,
-}
-
-/// Latency samples: exact count/mean/min/max, percentiles over the most recent samples.
-#[derive(Debug, Clone, Default)]
-pub struct LatencyTracker {
-    count: u64,
-    sum_us: u128,
-    min_us: u64,
-    max_us: u64,
-    recent: VecDeque<u64>,
-}
-
-/// How many recent samples the percentiles cover.
-const RECENT: usize = 1024;
-
-/// A summary of a [`LatencyTracker`].
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct LatencySummary {
-    /// Samples.
-    pub count: u64,
-    /// Mean, µs.
-    pub mean_us: f64,
-    /// Minimum, µs.
-    pub min_us: u64,
-    /// Median of the recent samples, µs.
-    pub p50_us: u64,
-    /// 90th percentile of the recent samples, µs.
-    pub p90_us: u64,
-    /// 99th percentile of the recent samples, µs.
-    pub p99_us: u64,
-    /// Maximum, µs.
-    pub max_us: u64,
-}
-
-impl LatencyTracker {
-    /// Adds one sample.
-    pub fn record(&mut self, d: Duration) {
-        let us = u64::try_from(d.as_micros()).unwrap_or(u64::MAX);
-        self.min_us = if self.count == 0 { us } else { self.min_us.min(us) };
-        self.max_us = self.max_us.max(us);
-        self.count += 1;
-        self.sum_us += u128::from(us);
-        if self.recent.len() == RECENT {
-            self.recent.pop_front();
-        }
-        self.recent.push_back(us);
-    }
-
-    /// The summary.
-    pub fn summary(&self) -> LatencySummary {
-        if self.count == 0 {
-            return LatencySummary::default();
-        }
-        let mut v: Vec<u64> = self.recent.iter().copied().collect();
-        v.sort_unstable();
-        let pct = |p: f64| v[((p * (v.len() - 1) as f64).round() as usize).min(v.len() - 1)];
-        LatencySummary {
-            count: self.count,
-            mean_us: self.sum_us as f64 / self.count as f64,
-            min_us: self.min_us,
-            p50_us: pct(0.50),
-            p90_us: pct(0.90),
-            p99_us: pct(0.99),
-            max_us: self.max_us,
-        }
-    }
 }
 
 /// Statistics the worker updates after each step; readers never wait on a running step.
@@ -416,5 +351,67 @@ pub fn reason_index(r: ReplanReason) -> usize {
         ReplanReason::Start => 0,
         ReplanReason::Horizon => 1,
         ReplanReason::Revaluation => 2,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use super::*;
+    use crate::registry::load_model;
+
+    fn store() -> (EpisodeStore, Arc<EpisodeEntry>) {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/bundles/tiny");
+        let model = Arc::new(load_model(&dir, false, &candle_core::Device::Cpu).unwrap());
+        let store = EpisodeStore::new(4, Duration::from_secs(60), Metrics::new().unwrap());
+        let options = model.planner.defaults().clone();
+        let entry = store.start(model, options, 7).unwrap();
+        (store, entry)
+    }
+
+    /// Decides one step the way the inference backend does.
+    fn decide(entry: &EpisodeEntry, obs: &[f32]) -> StepOutcome {
+        let mut core = lock(&entry.core);
+        let decision = core.episode.act(obs).unwrap();
+        let out = StepOutcome {
+            step: core.next_step() - 1,
+            decision,
+            server_time: Duration::ZERO,
+            queue_time: Duration::ZERO,
+            batch_size: 1,
+            replayed: false,
+        };
+        entry.record(&mut core, obs, &out);
+        out
+    }
+
+    #[test]
+    fn admission_computes_the_next_step_replays_the_last_and_refuses_the_rest() {
+        let (store, entry) = store();
+        let obs = entry.model.manifest().normalization.obs_mean.clone();
+        let other: Vec<f32> = obs.iter().map(|x| x + 0.5).collect();
+        let admit = |step, o: &[f32]| entry.admit(&lock(&entry.core), step, o);
+        let refused = |a: Admission| match a {
+            Admission::Reject(e) => e.to_string(),
+            other => panic!("admitted: {other:?}"),
+        };
+        assert!(matches!(admit(None, &obs), Admission::Compute));
+        assert!(matches!(admit(Some(0), &obs), Admission::Compute));
+        assert!(refused(admit(Some(1), &obs)).contains("got 1, the episode's next step is 0"));
+
+        let first = decide(&entry, &obs);
+        assert_eq!(first.step, 0);
+        assert_eq!(lock(&entry.stats).all.summary().count, 1);
+        assert!(matches!(admit(Some(1), &obs), Admission::Compute));
+        match admit(Some(0), &obs) {
+            Admission::Replay(out) => assert!(out.replayed && out.step == 0 && out.decision.action == first.decision.action),
+            other => panic!("not replayed: {other:?}"),
+        }
+        assert!(refused(admit(Some(0), &other)).contains("already decided for a different observation"));
+        assert!(refused(admit(Some(5), &obs)).contains("expected 1 (the next step) or 0 (a retry of the last)"));
+
+        store.remove(&entry.id, "ended");
+        assert!(refused(admit(Some(1), &obs)).contains("not found (ended)"));
     }
 }

@@ -20,6 +20,7 @@ pub mod convert;
 pub mod episodes;
 pub mod health;
 pub mod inference;
+pub mod latency;
 pub mod limits;
 pub mod metrics;
 pub mod pb;
