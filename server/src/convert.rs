@@ -1,21 +1,26 @@
-//! Wire ↔ core: request validation (every error names its field) and response building.
+//! Wire ↔ core: requests are validated and converted in [`request`] (every error names its
+//! field), responses are built here.
 //!
-//! No `pb::` type goes past this module into the worker or the episode table.
+//! No `pb::` type goes past this module into the inference workers or the episode table.
 
+mod request;
+
+pub use request::{
+    MAX_OBSERVATION_Z, PlanRequest, StepRequest, act_batch_request, act_request, check_observation, plan_request,
+    resolve_options, start_options, step_request,
+};
+
+use std::sync::Arc;
 use std::time::{Duration, SystemTime};
 
-use diar::bundle::Manifest;
-use diar::diffusion::{SamplerConfig, Schedule, Variance};
+use diar::diffusion::{SamplerConfig, Schedule};
 use diar::planner::{EpisodeOptions, Mode, Plan, ReplanReason};
 
 use crate::episodes::{EpisodeEntry, StepOutcome, lock};
 use crate::latency::LatencySummary;
-use crate::registry::{LoadedModel, Outcome, ReloadEntry, ReloadReport};
 use crate::pb;
+use crate::registry::{LoadedModel, ModelSet, Outcome, ReloadEntry, ReloadReport};
 use crate::status::ServeError;
-
-/// Largest `extra_steps` accepted.
-const MAX_EXTRA_STEPS: u32 = 1000;
 
 fn micros(d: Duration) -> u64 {
     u64::try_from(d.as_micros()).unwrap_or(u64::MAX)
@@ -44,6 +49,26 @@ pub fn model_info(m: &LoadedModel, is_default: bool) -> pb::ModelInfo {
             .duration_since(SystemTime::UNIX_EPOCH)
             .map(|d| d.as_millis() as i64)
             .unwrap_or(0),
+    }
+}
+
+/// The ListModels response.
+pub fn list_models(set: &ModelSet) -> pb::ListModelsResponse {
+    let default = set.default.clone().unwrap_or_default();
+    pb::ListModelsResponse {
+        models: set.models.values().map(|m| model_info(m, m.name == default)).collect(),
+        default_model: default,
+    }
+}
+
+/// The StartEpisode response.
+pub fn start_response(entry: &EpisodeEntry, is_default: bool, idle_ttl: Duration) -> pb::StartEpisodeResponse {
+    pb::StartEpisodeResponse {
+        episode_id: entry.id.clone(),
+        model: Some(model_info(&entry.model, is_default)),
+        seed: entry.seed,
+        options: Some(options_to_pb(&entry.options, entry.model.planner.schedule())),
+        idle_ttl_ms: idle_ttl.as_millis() as u64,
     }
 }
 
@@ -76,123 +101,6 @@ pub fn options_to_pb(o: &EpisodeOptions, schedule: &Schedule) -> pb::EpisodeOpti
     }
 }
 
-/// Applies the set fields of `req` over `defaults` and validates the result; errors name
-/// `{prefix}.{field}`.
-pub fn resolve_options(
-    req: Option<&pb::EpisodeOptions>,
-    defaults: &EpisodeOptions,
-    schedule: &Schedule,
-    prefix: &str,
-) -> Result<EpisodeOptions, ServeError> {
-    let mut o = defaults.clone();
-    let Some(r) = req else { return Ok(o) };
-    let bad = |field: &str, reason: String| ServeError::invalid(format!("{prefix}.{field}"), reason);
-    if let Some(n) = r.num_samples {
-        o.num_samples = n as usize;
-    }
-    if let Some(name) = &r.sampler {
-        o.sampler = match name.to_ascii_lowercase().as_str() {
-            "ddpm" => match &defaults.sampler {
-                s @ SamplerConfig::Ddpm { .. } => s.clone(),
-                SamplerConfig::Ddim { extra_steps, .. } => {
-                    SamplerConfig::Ddpm { extra_steps: *extra_steps, variance: Variance::Beta }
-                }
-            },
-            "ddim" => match &defaults.sampler {
-                s @ SamplerConfig::Ddim { .. } => s.clone(),
-                SamplerConfig::Ddpm { extra_steps, .. } => {
-                    SamplerConfig::Ddim { steps: 10.min(schedule.steps()), eta: 0.0, extra_steps: *extra_steps }
-                }
-            },
-            other => return Err(bad("sampler", format!("unknown sampler {other:?} (ddpm, ddim)"))),
-        };
-    }
-    if let Some(steps) = r.sampler_steps {
-        match &mut o.sampler {
-            SamplerConfig::Ddim { steps: s, .. } => *s = steps as usize,
-            SamplerConfig::Ddpm { .. } if steps as usize == schedule.steps() => {}
-            SamplerConfig::Ddpm { .. } => {
-                return Err(bad(
-                    "sampler_steps",
-                    format!(
-                        "DDPM runs all {} steps of the schedule; use sampler \"ddim\" for {steps}",
-                        schedule.steps()
-                    ),
-                ));
-            }
-        }
-    }
-    if let Some(eta) = r.eta {
-        match &mut o.sampler {
-            SamplerConfig::Ddim { eta: e, .. } => *e = eta,
-            SamplerConfig::Ddpm { .. } => return Err(bad("eta", "only the DDIM sampler has eta".into())),
-        }
-    }
-    if let Some(extra) = r.extra_steps {
-        if extra > MAX_EXTRA_STEPS {
-            return Err(bad("extra_steps", format!("must be at most {MAX_EXTRA_STEPS}, got {extra}")));
-        }
-        match &mut o.sampler {
-            SamplerConfig::Ddim { extra_steps, .. } | SamplerConfig::Ddpm { extra_steps, .. } => {
-                *extra_steps = extra as usize
-            }
-        }
-    }
-    if let Some(m) = &r.mode {
-        o.mode = Mode::parse(m).map_err(|e| ServeError::from(e).in_field(prefix))?;
-    }
-    if let Some(g) = r.guidance_weight {
-        o.guidance_weight = g;
-    }
-    if let Some(m) = r.revaluation_margin {
-        o.revaluation.margin = m;
-    }
-    if let Some(m) = r.max_resamples {
-        o.revaluation.max_resamples = m;
-    }
-    if let Some(c) = r.check_after_plan {
-        o.revaluation.check_after_plan = c;
-    }
-    if let Some(m) = r.min_steps_between {
-        o.revaluation.min_steps_between = m as usize;
-    }
-    o.validate(schedule).map_err(|e| ServeError::from(e).in_field(prefix))?;
-    Ok(o)
-}
-
-/// Largest accepted distance of an observation value from the training mean, in the model's
-/// standard deviations. Far beyond any real state, yet small enough that the networks stay
-/// finite: an unbounded finite value (1e27) overflows them to NaN.
-pub const MAX_OBSERVATION_Z: f64 = 1e4;
-
-/// Checks an observation's length, finiteness and range (at most [`MAX_OBSERVATION_Z`] standard
-/// deviations from the manifest's mean); errors name `field`.
-pub fn check_observation(obs: &[f32], manifest: &Manifest, field: &str) -> Result<(), ServeError> {
-    let obs_dim = manifest.obs_dim;
-    if obs.is_empty() {
-        return Err(ServeError::invalid(field, format!("is empty, the model expects {obs_dim} values")));
-    }
-    if obs.len() != obs_dim {
-        return Err(ServeError::invalid(field, format!("has {} values, the model expects {obs_dim}", obs.len())));
-    }
-    if let Some(i) = obs.iter().position(|v| !v.is_finite()) {
-        return Err(ServeError::invalid(format!("{field}[{i}]"), format!("is not finite ({})", obs[i])));
-    }
-    let norm = &manifest.normalization;
-    for (i, ((&x, &mean), &std)) in obs.iter().zip(&norm.obs_mean).zip(&norm.obs_std).enumerate() {
-        let z = ((f64::from(x) - f64::from(mean)) / f64::from(std)).abs();
-        if !z.is_finite() || z > MAX_OBSERVATION_Z {
-            return Err(ServeError::invalid(
-                format!("{field}[{i}]"),
-                format!(
-                    "is {x}, {z:.3e} standard deviations from the training mean (the limit is {MAX_OBSERVATION_Z})"
-                ),
-            ));
-        }
-    }
-    Ok(())
-}
-
 fn reason_to_pb(r: Option<ReplanReason>) -> pb::ReplanReason {
     match r {
         None => pb::ReplanReason::None,
@@ -223,6 +131,19 @@ pub fn act_response(entry: &EpisodeEntry, out: &StepOutcome) -> pb::ActResponse 
         batch_size: out.batch_size as u32,
         replayed: out.replayed,
     }
+}
+
+/// The ActBatch response: one answer per request, in order, or the first failed step's error
+/// (its fields named `requests[i].…`).
+pub fn act_batch_response(
+    results: Vec<(Arc<EpisodeEntry>, Result<StepOutcome, ServeError>)>,
+) -> Result<pb::ActBatchResponse, ServeError> {
+    let mut responses = Vec::with_capacity(results.len());
+    for (i, (entry, res)) in results.into_iter().enumerate() {
+        let out = res.map_err(|e| e.in_field(&format!("requests[{i}]")))?;
+        responses.push(act_response(&entry, &out));
+    }
+    Ok(pb::ActBatchResponse { responses })
 }
 
 fn latency(s: LatencySummary) -> pb::LatencyStats {

@@ -405,7 +405,9 @@ mod tests {
         assert_eq!(lock(&entry.stats).all.summary().count, 1);
         assert!(matches!(admit(Some(1), &obs), Admission::Compute));
         match admit(Some(0), &obs) {
-            Admission::Replay(out) => assert!(out.replayed && out.step == 0 && out.decision.action == first.decision.action),
+            Admission::Replay(out) => {
+                assert!(out.replayed && out.step == 0 && out.decision.action == first.decision.action)
+            }
             other => panic!("not replayed: {other:?}"),
         }
         assert!(refused(admit(Some(0), &other)).contains("already decided for a different observation"));

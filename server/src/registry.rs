@@ -141,6 +141,11 @@ impl Registry {
         set.models.get(&name).cloned().ok_or(ServeError::ModelNotFound(name))
     }
 
+    /// Whether `name` is the default model now.
+    pub fn is_default(&self, name: &str) -> bool {
+        self.snapshot().default.as_deref() == Some(name)
+    }
+
     /// Re-reads the model directory and publishes the new set (one reload at a time).
     pub async fn reload(&self) -> ReloadReport {
         let _guard = self.reload_lock.lock().await;

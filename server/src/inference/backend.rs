@@ -88,9 +88,8 @@ pub(super) fn decide(steps: &[StepRef<'_>], metrics: &Metrics) -> Vec<Result<Ste
                     s.item.entry.record(&mut guards[g], &s.item.observation, &out);
                     let d = &out.decision;
                     metrics.step(d.replanned, d.resamples, d.q_spread, out.server_time);
-                    s.span.in_scope(|| {
-                        tracing::debug!(step = out.step, replanned = ?d.replanned, batch = out.batch_size, "step decided")
-                    });
+                    let (step, batch) = (out.step, out.batch_size);
+                    s.span.in_scope(|| tracing::debug!(step, replanned = ?d.replanned, batch, "step decided"));
                     Ok(out)
                 }
                 Err(e) => Err(e.into()),

@@ -4,7 +4,7 @@ use std::sync::Arc;
 
 use tonic::{Request, Response, Status};
 
-use super::{Arrival, Shared, unary};
+use super::{Arrival, Needs, Shared, unary};
 use crate::convert;
 use crate::pb;
 use crate::pb::admin_service_server::AdminService;
@@ -32,8 +32,7 @@ impl AdminService for AdminSvc {
         let state = &self.state;
         // A reload runs to completion even if the caller gives up (it is a task of its own).
         let arrival = Arrival { deadline: None, ..Arrival::of(&req) };
-        unary(state, "ReloadModels", arrival, async move {
-            state.check_accepting()?;
+        unary(state, "ReloadModels", arrival, Needs::NewWork, async move {
             let st = Arc::clone(state);
             let report = tokio::spawn(async move { st.registry.reload().await })
                 .await

@@ -1,8 +1,13 @@
-//! gRPC service implementations and what they share: the server state, the per-call gate
-//! (bearer token, arrival time, deadline) and call instrumentation.
+//! gRPC service implementations and what they share: the server state, readiness ([`Needs`],
+//! checked in one place, [`Shared::check`]), the per-call gate (bearer token, arrival time,
+//! deadline) and call instrumentation ([`unary`]: readiness, deadline, metrics, the error
+//! mapping).
+//!
+//! Imports run one way: [`policy`] → [`stream`] → [`step`] (the helpers both use).
 
 mod admin;
 mod policy;
+mod step;
 mod stream;
 
 use std::future::Future;
@@ -19,10 +24,10 @@ pub use policy::PolicySvc;
 
 use crate::config::{Config, Secret};
 use crate::episodes::EpisodeStore;
+use crate::inference::WorkerPool;
 use crate::metrics::Metrics;
 use crate::registry::Registry;
 use crate::status::ServeError;
-use crate::inference::WorkerPool;
 
 /// Everything the services share.
 #[derive(Debug)]
@@ -45,13 +50,24 @@ pub struct Shared {
     pub drain_signal: tokio::sync::watch::Receiver<bool>,
 }
 
+/// What a call needs of the server's state before it runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Needs {
+    /// Nothing (episode lookups and ends).
+    Nothing,
+    /// Loaded models (model queries and steps of running episodes, which go on while draining).
+    Models,
+    /// Loaded models and no shutdown under way (new episodes, streams, plans, reloads).
+    NewWork,
+}
+
 impl Shared {
-    /// Refuses work while loading or draining.
-    pub fn check_accepting(&self) -> Result<(), ServeError> {
-        if self.draining.load(Ordering::Acquire) {
+    /// UNAVAILABLE unless the server is in a state to take a call that `needs` this.
+    pub fn check(&self, needs: Needs) -> Result<(), ServeError> {
+        if needs == Needs::NewWork && self.draining.load(Ordering::Acquire) {
             return Err(ServeError::ShuttingDown);
         }
-        if !self.ready.load(Ordering::Acquire) {
+        if needs != Needs::Nothing && !self.ready.load(Ordering::Acquire) {
             return Err(ServeError::Loading);
         }
         Ok(())
@@ -158,18 +174,23 @@ impl Drop for CallRecord {
     }
 }
 
-/// Runs a unary call body: metrics, the deadline, and the error mapping.
+/// Runs a unary call body once the server has what it `needs`: metrics, the deadline, and the
+/// error mapping.
 pub(crate) async fn unary<T, F>(
     state: &Arc<Shared>,
     method: &'static str,
     arrival: Arrival,
+    needs: Needs,
     body: F,
 ) -> Result<Response<T>, Status>
 where
     F: Future<Output = Result<T, ServeError>>,
 {
     let mut record = CallRecord { metrics: state.metrics.clone(), method, start: arrival.at, code: None };
-    let result = with_deadline(arrival, body).await;
+    let result = match state.check(needs) {
+        Ok(()) => with_deadline(arrival, body).await,
+        Err(e) => Err(e),
+    };
     record.code = Some(match &result {
         Ok(_) => Code::Ok,
         Err(e) => e.code(),
@@ -178,7 +199,7 @@ where
 }
 
 /// Runs `body` until the call's deadline.
-pub(crate) async fn with_deadline<T, F>(arrival: Arrival, body: F) -> Result<T, ServeError>
+async fn with_deadline<T, F>(arrival: Arrival, body: F) -> Result<T, ServeError>
 where
     F: Future<Output = Result<T, ServeError>>,
 {

@@ -13,8 +13,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Code, Request, Response, Status, Streaming};
 use tracing::Instrument;
 
-use super::policy::{act_one, start_entry};
-use super::{Arrival, CallRecord, Shared};
+use super::{Arrival, CallRecord, Needs, Shared, step};
 use crate::convert;
 use crate::episodes::EpisodeEntry;
 use crate::pb;
@@ -41,7 +40,7 @@ pub(crate) fn stream_episode(
     req: Request<Streaming<pb::EpisodeRequest>>,
 ) -> Result<Response<ActStream>, Status> {
     let arrival = Arrival::of(&req);
-    if let Err(e) = state.check_accepting() {
+    if let Err(e) = state.check(Needs::NewWork) {
         state.metrics.request("StreamEpisode", e.code(), arrival.at.elapsed());
         return Err(e.into());
     }
@@ -135,7 +134,10 @@ async fn handle(
     let entry = match owned {
         None => {
             let entry = match (m.start, m.episode_id.is_empty()) {
-                (Some(start), true) => start_entry(state, start, "start.options")?.0,
+                (Some(start), true) => {
+                    state.check(Needs::NewWork)?;
+                    step::start(state, start, "start.options")?
+                }
                 (None, false) => state.episodes.get(&m.episode_id)?,
                 (Some(_), false) => {
                     return Err(ServeError::invalid(
@@ -166,6 +168,7 @@ async fn handle(
             Arc::clone(&o.entry)
         }
     };
-    let out = act_one(state, &entry, m.observation, m.step, arrival).await?;
+    let step = convert::step_request(entry, m.observation, m.step, "observation")?;
+    let (entry, out) = step::act_one(state, step, arrival).await?;
     Ok(Some(convert::act_response(&entry, &out)))
 }
