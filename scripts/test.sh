@@ -21,10 +21,10 @@ fi
 echo "== cargo test --release --workspace"
 cargo test --release --workspace
 
-# The Python client tests start the real server binary.
-# (`tls` on, as the workspace tests built it, so tonic is not rebuilt for a second feature set.)
+# The Python client tests start the real server binary (default features, `tls` among them: the
+# same build as `cargo run --release -p diar-server`).
 echo "== cargo build --release -p diar-server -p diar-client"
-cargo build --release -p diar-server -p diar-client --features diar-server/tls
+cargo build --release -p diar-server -p diar-client
 target_dir=$(cargo metadata --format-version 1 --no-deps | python3 -c 'import json, sys; print(json.load(sys.stdin)["target_directory"])')
 export DIAR_SERVER_BIN="$target_dir/release/diar-server"
 

@@ -145,7 +145,7 @@ pub struct Config {
     #[arg(long, env = "DIAR_ADMIN_TOKEN", value_name = "TOKEN", hide_env_values = true)]
     pub admin_token: Option<Secret>,
 
-    /// PEM certificate chain: serve gRPC over TLS (needs the `tls` build feature).
+    /// PEM certificate chain: serve gRPC over TLS (needs the `tls` build feature, on by default).
     #[arg(long, env = "DIAR_TLS_CERT", value_name = "FILE", requires = "tls_key")]
     pub tls_cert: Option<PathBuf>,
 
@@ -249,7 +249,7 @@ impl Config {
             }
         }
         if self.tls_cert.is_some() && !cfg!(feature = "tls") {
-            bail!("--tls-cert needs a diar-server built with `--features tls`");
+            bail!("--tls-cert needs a diar-server built with the `tls` feature (on unless --no-default-features)");
         }
         Ok(())
     }
