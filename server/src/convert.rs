@@ -1,4 +1,4 @@
-//! Wire ↔ core: requests are validated and converted in [`request`] (every error names its
+//! Wire ↔ core: requests are validated and converted in `request` (every error names its
 //! field), responses are built here.
 //!
 //! No `pb::` type goes past this module into the inference workers or the episode table.

@@ -4,11 +4,18 @@
 //! `diar.v1.AdminService` (model reload), `grpc.health.v1` and server reflection, plus Prometheus
 //! `/metrics` on its own port.
 //!
-//! Layout: [`config`] (flags, env, TOML), [`pb`] (generated), [`convert`] (wire ↔ core, validation),
-//! [`status`] (the one error → status mapping), [`registry`] (bundle registry and reload),
-//! [`episodes`] (episode table, TTL), [`inference`] (queue, scheduler, worker threads),
-//! [`service`] (handlers), [`limits`] (oversized messages), [`health`], [`metrics`], [`shutdown`]
-//! (signals).
+//! Layout (each module's docs say what it owns):
+//! - [`config`]: flags, `DIAR_*` variables, the TOML file;
+//! - [`pb`]: the generated wire types; [`convert`]: wire ↔ core (request validation in
+//!   `convert::request`, responses); [`status`]: the server's errors and their one mapping to
+//!   gRPC codes;
+//! - [`registry`]: the loaded bundles (on the `--device`), reload;
+//! - [`episodes`]: the episode table, idle TTL, and the step protocol (admission, replays);
+//!   [`latency`]: per-episode latency statistics;
+//! - [`inference`]: worker threads over a bounded queue (`inference::queue`), batch formation
+//!   (`inference::scheduler`) and the batched forward passes (`inference::backend`);
+//! - [`service`]: the gRPC handlers (readiness, deadlines, call metrics);
+//! - [`limits`]: oversized messages; [`health`]; [`metrics`]; [`shutdown`]: signals.
 //!
 //! [`serve`] takes one [`Config`], a bound listener and a shutdown future, so tests start the
 //! server in-process on `127.0.0.1:0`.

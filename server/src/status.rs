@@ -44,6 +44,9 @@ pub enum ServeError {
     /// An `ActRequest.step` that is neither the next step nor a retry of the last one.
     #[error("step: {0}")]
     StepMismatch(String),
+    /// A PolicyService or AdminService call without the configured bearer token.
+    #[error("missing or invalid bearer token (authorization: Bearer <token>)")]
+    Unauthenticated,
     /// Models are still loading.
     #[error("models are loading; retry shortly")]
     Loading,
@@ -83,6 +86,7 @@ impl ServeError {
             Self::DeadlineExceeded(_) => Code::DeadlineExceeded,
             Self::StepMismatch(_) => Code::FailedPrecondition,
             Self::Loading | Self::ShuttingDown => Code::Unavailable,
+            Self::Unauthenticated => Code::Unauthenticated,
         }
     }
 }

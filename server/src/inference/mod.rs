@@ -2,12 +2,12 @@
 //! concurrent steps into batched [`Planner::act_batch`](diar::planner::Planner::act_batch) calls.
 //!
 //! Split as in Hugging Face text-embeddings-inference's router (queue / batching task / backend):
-//! - [`queue`] owns admission: bounded depth in steps (RESOURCE_EXHAUSTED beyond `max_queue`),
+//! - `queue` owns admission: bounded depth in steps (RESOURCE_EXHAUSTED beyond `max_queue`),
 //!   refusal after shutdown, and handing queued jobs to a worker (an idle one waits up to
 //!   `max_queue_delay` for batch-mates, at most `max_batch` steps);
-//! - [`scheduler`] owns batch formation: per pass, plain steps before the steps the planner
+//! - `scheduler` owns batch formation: per pass, plain steps before the steps the planner
 //!   schedules to re-plan, re-plans within `max_plan_rows`, then one stateless plan;
-//! - [`backend`] runs one formed batch: episodes locked in address order, each step admitted by
+//! - `backend` runs one formed batch: episodes locked in address order, each step admitted by
 //!   its episode (replays, refusals), the rest decided in one forward pass;
 //! - this module owns the threads: the [`WorkerPool`] handlers call, one loop per worker, panic
 //!   containment, shutdown.

@@ -3,7 +3,8 @@
 //! deadline) and call instrumentation ([`unary`]: readiness, deadline, metrics, the error
 //! mapping).
 //!
-//! Imports run one way: [`policy`] → [`stream`] → [`step`] (the helpers both use).
+//! Imports run one way: `policy` (the PolicyService handlers) uses `stream` (StreamEpisode) and
+//! `step` (starting episodes, deciding steps); `stream` uses `step`; `step` uses neither.
 
 mod admin;
 mod policy;
@@ -145,7 +146,7 @@ impl Interceptor for Gate {
             let ok = given.is_some_and(|g| constant_time_eq(g.trim().as_bytes(), token.expose().as_bytes()));
             if !ok {
                 self.metrics.auth_failure();
-                return Err(Status::unauthenticated("missing or invalid bearer token (authorization: Bearer <token>)"));
+                return Err(ServeError::Unauthenticated.into());
             }
         }
         req.extensions_mut().insert(arrival);
