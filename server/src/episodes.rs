@@ -1,4 +1,8 @@
-//! The episode table: live episodes by id, idle-TTL reaping, and per-episode statistics.
+//! The episode table: live episodes by id, idle-TTL reaping, per-episode statistics, and the
+//! step protocol: which step index a call may ask for ([`EpisodeEntry::admit`]: the next step is
+//! computed, a retry of the last one with the same observation is replayed from the cache, any
+//! other index or an ended episode is refused) and what a decided step leaves behind
+//! ([`EpisodeEntry::record`]).
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
@@ -7,8 +11,9 @@ use std::time::{Duration, Instant};
 
 use diar::planner::{Decision, Episode, EpisodeCounters, EpisodeOptions, ReplanReason};
 
+use crate::latency::LatencyTracker;
 use crate::metrics::Metrics;
-use crate::models::LoadedModel;
+use crate::registry::LoadedModel;
 use crate::status::ServeError;
 
 /// Locks a mutex, recovering the data of a poisoned one (episode state is only committed after
@@ -34,72 +39,6 @@ pub struct StepOutcome {
     pub replayed: bool,
 }
 
-/// Latency samples: exact count/mean/min/max, percentiles over the most recent samples.
-#[derive(Debug, Clone, Default)]
-pub struct LatencyTracker {
-    count: u64,
-    sum_us: u128,
-    min_us: u64,
-    max_us: u64,
-    recent: VecDeque<u64>,
-}
-
-/// How many recent samples the percentiles cover.
-const RECENT: usize = 1024;
-
-/// A summary of a [`LatencyTracker`].
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct LatencySummary {
-    /// Samples.
-    pub count: u64,
-    /// Mean, µs.
-    pub mean_us: f64,
-    /// Minimum, µs.
-    pub min_us: u64,
-    /// Median of the recent samples, µs.
-    pub p50_us: u64,
-    /// 90th percentile of the recent samples, µs.
-    pub p90_us: u64,
-    /// 99th percentile of the recent samples, µs.
-    pub p99_us: u64,
-    /// Maximum, µs.
-    pub max_us: u64,
-}
-
-impl LatencyTracker {
-    /// Adds one sample.
-    pub fn record(&mut self, d: Duration) {
-        let us = u64::try_from(d.as_micros()).unwrap_or(u64::MAX);
-        self.min_us = if self.count == 0 { us } else { self.min_us.min(us) };
-        self.max_us = self.max_us.max(us);
-        self.count += 1;
-        self.sum_us += u128::from(us);
-        if self.recent.len() == RECENT {
-            self.recent.pop_front();
-        }
-        self.recent.push_back(us);
-    }
-
-    /// The summary.
-    pub fn summary(&self) -> LatencySummary {
-        if self.count == 0 {
-            return LatencySummary::default();
-        }
-        let mut v: Vec<u64> = self.recent.iter().copied().collect();
-        v.sort_unstable();
-        let pct = |p: f64| v[((p * (v.len() - 1) as f64).round() as usize).min(v.len() - 1)];
-        LatencySummary {
-            count: self.count,
-            mean_us: self.sum_us as f64 / self.count as f64,
-            min_us: self.min_us,
-            p50_us: pct(0.50),
-            p90_us: pct(0.90),
-            p99_us: pct(0.99),
-            max_us: self.max_us,
-        }
-    }
-}
-
 /// Statistics the worker updates after each step; readers never wait on a running step.
 #[derive(Debug, Clone, Default)]
 pub struct EpisodeStats {
@@ -120,6 +59,32 @@ pub struct EpisodeCore {
     pub episode: Episode,
     /// The last step and the observation it was decided for (for replays).
     pub last: Option<(Vec<f32>, StepOutcome)>,
+}
+
+impl EpisodeCore {
+    /// The index the next decided step gets.
+    pub fn next_step(&self) -> u64 {
+        self.episode.counters().steps
+    }
+
+    /// Whether a step asking for index `step` (none: whatever is next) would be computed rather
+    /// than replayed or refused.
+    pub fn computes(&self, step: Option<u64>) -> bool {
+        step.is_none_or(|s| s == self.next_step())
+    }
+}
+
+/// What the episode says about a step before anything is computed.
+#[derive(Debug)]
+pub enum Admission {
+    /// A new step: decide it.
+    Compute,
+    /// A retry of the last decided step with the same observation: its cached answer (marked
+    /// `replayed`; the caller sets the times).
+    Replay(StepOutcome),
+    /// Refused: the episode has ended (NOT_FOUND), or the index is neither the next step nor a
+    /// retry of the last one (FAILED_PRECONDITION).
+    Reject(ServeError),
 }
 
 /// One live episode.
@@ -148,6 +113,44 @@ impl EpisodeEntry {
     /// Whether the episode was ended or reaped.
     pub fn is_closed(&self) -> bool {
         self.closed.load(Ordering::Acquire)
+    }
+
+    /// Admits a step asking for index `step` with `observation`; `core` is this episode's core,
+    /// locked by the caller.
+    pub fn admit(&self, core: &EpisodeCore, step: Option<u64>, observation: &[f32]) -> Admission {
+        if self.is_closed() {
+            return Admission::Reject(ServeError::EpisodeNotFound { id: self.id.clone(), why: "ended" });
+        }
+        let Some(s) = step.filter(|_| !core.computes(step)) else { return Admission::Compute };
+        let next = core.next_step();
+        if s + 1 == next {
+            return match &core.last {
+                Some((obs, out)) if out.step == s && obs == observation => {
+                    Admission::Replay(StepOutcome { replayed: true, ..out.clone() })
+                }
+                _ => Admission::Reject(ServeError::StepMismatch(format!(
+                    "step {s} was already decided for a different observation; the next step is {next}"
+                ))),
+            };
+        }
+        Admission::Reject(ServeError::StepMismatch(match next {
+            0 => format!("got {s}, the episode's next step is 0"),
+            _ => format!("got {s}, expected {next} (the next step) or {} (a retry of the last)", next - 1),
+        }))
+    }
+
+    /// Records a decided step: caches it (with its observation) for replays in `core`, this
+    /// episode's locked core, and adds it to the statistics.
+    pub fn record(&self, core: &mut EpisodeCore, observation: &[f32], out: &StepOutcome) {
+        core.last = Some((observation.to_vec(), out.clone()));
+        let mut st = lock(&self.stats);
+        st.counters = core.episode.counters();
+        st.all.record(out.server_time);
+        if out.decision.replanned.is_some() {
+            st.replan.record(out.server_time);
+        } else {
+            st.plain.record(out.server_time);
+        }
     }
 
     /// Marks a step as queued (the reaper leaves the episode alone until it is done).
@@ -348,5 +351,69 @@ pub fn reason_index(r: ReplanReason) -> usize {
         ReplanReason::Start => 0,
         ReplanReason::Horizon => 1,
         ReplanReason::Revaluation => 2,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use super::*;
+    use crate::registry::load_model;
+
+    fn store() -> (EpisodeStore, Arc<EpisodeEntry>) {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/bundles/tiny");
+        let model = Arc::new(load_model(&dir, false, &candle_core::Device::Cpu).unwrap());
+        let store = EpisodeStore::new(4, Duration::from_secs(60), Metrics::new().unwrap());
+        let options = model.planner.defaults().clone();
+        let entry = store.start(model, options, 7).unwrap();
+        (store, entry)
+    }
+
+    /// Decides one step the way the inference backend does.
+    fn decide(entry: &EpisodeEntry, obs: &[f32]) -> StepOutcome {
+        let mut core = lock(&entry.core);
+        let decision = core.episode.act(obs).unwrap();
+        let out = StepOutcome {
+            step: core.next_step() - 1,
+            decision,
+            server_time: Duration::ZERO,
+            queue_time: Duration::ZERO,
+            batch_size: 1,
+            replayed: false,
+        };
+        entry.record(&mut core, obs, &out);
+        out
+    }
+
+    #[test]
+    fn admission_computes_the_next_step_replays_the_last_and_refuses_the_rest() {
+        let (store, entry) = store();
+        let obs = entry.model.manifest().normalization.obs_mean.clone();
+        let other: Vec<f32> = obs.iter().map(|x| x + 0.5).collect();
+        let admit = |step, o: &[f32]| entry.admit(&lock(&entry.core), step, o);
+        let refused = |a: Admission| match a {
+            Admission::Reject(e) => e.to_string(),
+            other => panic!("admitted: {other:?}"),
+        };
+        assert!(matches!(admit(None, &obs), Admission::Compute));
+        assert!(matches!(admit(Some(0), &obs), Admission::Compute));
+        assert!(refused(admit(Some(1), &obs)).contains("got 1, the episode's next step is 0"));
+
+        let first = decide(&entry, &obs);
+        assert_eq!(first.step, 0);
+        assert_eq!(lock(&entry.stats).all.summary().count, 1);
+        assert!(matches!(admit(Some(1), &obs), Admission::Compute));
+        match admit(Some(0), &obs) {
+            Admission::Replay(out) => {
+                assert!(out.replayed && out.step == 0 && out.decision.action == first.decision.action)
+            }
+            other => panic!("not replayed: {other:?}"),
+        }
+        assert!(refused(admit(Some(0), &other)).contains("already decided for a different observation"));
+        assert!(refused(admit(Some(5), &obs)).contains("expected 1 (the next step) or 0 (a retry of the last)"));
+
+        store.remove(&entry.id, "ended");
+        assert!(refused(admit(Some(1), &obs)).contains("not found (ended)"));
     }
 }

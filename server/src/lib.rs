@@ -4,11 +4,18 @@
 //! `diar.v1.AdminService` (model reload), `grpc.health.v1` and server reflection, plus Prometheus
 //! `/metrics` on its own port.
 //!
-//! Layout: [`config`] (flags, env, TOML), [`pb`] (generated), [`convert`] (wire ↔ core, validation),
-//! [`status`] (the one error → status mapping), [`models`] (bundle registry and reload),
-//! [`episodes`] (episode table, TTL), [`worker`] (inference threads, request coalescing),
-//! [`service`] (handlers), [`limits`] (oversized messages), [`health`], [`metrics`], [`shutdown`]
-//! (signals).
+//! Layout (each module's docs say what it owns):
+//! - [`config`]: flags, `DIAR_*` variables, the TOML file;
+//! - [`pb`]: the generated wire types; [`convert`]: wire ↔ core (request validation in
+//!   `convert::request`, responses); [`status`]: the server's errors and their one mapping to
+//!   gRPC codes;
+//! - [`registry`]: the loaded bundles (on the `--device`), reload;
+//! - [`episodes`]: the episode table, idle TTL, and the step protocol (admission, replays);
+//!   [`latency`]: per-episode latency statistics;
+//! - [`inference`]: worker threads over a bounded queue (`inference::queue`), batch formation
+//!   (`inference::scheduler`) and the batched forward passes (`inference::backend`);
+//! - [`service`]: the gRPC handlers (readiness, deadlines, call metrics);
+//! - [`limits`]: oversized messages; [`health`]; [`metrics`]; [`shutdown`]: signals.
 //!
 //! [`serve`] takes one [`Config`], a bound listener and a shutdown future, so tests start the
 //! server in-process on `127.0.0.1:0`.
@@ -19,14 +26,15 @@ pub mod config;
 pub mod convert;
 pub mod episodes;
 pub mod health;
+pub mod inference;
+pub mod latency;
 pub mod limits;
 pub mod metrics;
-pub mod models;
 pub mod pb;
+pub mod registry;
 pub mod service;
 pub mod shutdown;
 pub mod status;
-pub mod worker;
 
 use std::future::Future;
 use std::sync::Arc;
@@ -44,11 +52,11 @@ pub use config::Config;
 use crate::episodes::EpisodeStore;
 use crate::health::Health;
 use crate::metrics::Metrics;
-use crate::models::{Outcome, Registry};
+use crate::registry::{Outcome, Registry};
 use crate::pb::admin_service_server::AdminServiceServer;
 use crate::pb::policy_service_server::PolicyServiceServer;
 use crate::service::{AdminSvc, Gate, PolicySvc, Shared};
-use crate::worker::{WorkerConfig, WorkerPool};
+use crate::inference::{WorkerConfig, WorkerPool};
 
 /// Serves until `shutdown` resolves, then drains: health turns NOT_SERVING, new episodes are
 /// refused, in-flight calls finish (up to `drain_timeout`), open streams end with UNAVAILABLE.
@@ -74,10 +82,13 @@ pub async fn serve_with_listeners(
     shutdown: impl Future<Output = ()>,
 ) -> anyhow::Result<()> {
     cfg.validate()?;
+    // Opened once: every bundle, now and on reload, loads onto it.
+    let device = cfg.device.open().with_context(|| format!("opening the compute device (--device {})", cfg.device))?;
     let metrics = Metrics::new()?;
     let (health, health_svc) = Health::new().await;
     let models_dir = cfg.models_dir();
-    let registry = Registry::new(models_dir.clone(), cfg.default_model.clone(), !cfg.no_warmup, metrics.clone());
+    let registry =
+        Registry::new(models_dir.clone(), cfg.default_model.clone(), !cfg.no_warmup, device, metrics.clone());
     let worker = WorkerPool::start(
         WorkerConfig {
             workers: cfg.workers,
@@ -156,7 +167,7 @@ pub async fn serve_with_listeners(
     let mut server = tokio::spawn(router.serve_with_incoming_shutdown(incoming, async {
         let _ = grpc_stop_rx.await;
     }));
-    tracing::info!(addr = %grpc_addr, models = %models_dir.display(), "gRPC listening (NOT_SERVING until the models are loaded)");
+    tracing::info!(addr = %grpc_addr, models = %models_dir.display(), device = %cfg.device, "gRPC listening (NOT_SERVING until the models are loaded)");
 
     // Load and warm up, then serve.
     let report = state.registry.reload().await;
@@ -287,5 +298,20 @@ async fn hangup_loop(state: Arc<Shared>, mut stop: watch::Receiver<bool>) {
             }
             _ = crate::shutdown::raised(&mut stop) => return,
         }
+    }
+}
+
+#[cfg(all(test, not(feature = "cuda")))]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn an_unavailable_device_fails_startup_by_name() {
+        let args = ["diar-server", "--device", "cuda:0", "--no-metrics", "--models", "/nonexistent"];
+        let cfg = Config::try_parse_from_file_and_args(None, args, false).unwrap();
+        let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let err = serve_with_listeners(cfg, listener, None, std::future::pending()).await.unwrap_err();
+        let msg = format!("{err:#}");
+        assert!(msg.contains("--device cuda:0") && msg.contains("--features cuda"), "{msg}");
     }
 }
