@@ -19,8 +19,7 @@ use std::time::Instant;
 
 use diar::data::Dataset;
 use diar::diffusion::SamplerConfig;
-use diar::train::run::Progress;
-use diar::train::{Stages, TrainConfig, train};
+use diar::train::{Progress, Stages, TrainConfig, TrainOptions, train};
 
 /// Segments of maze2d-umaze (1M transitions, H = 30), for the full-budget projection.
 const UMAZE_SEGMENTS: f64 = 999_970.0;
@@ -133,7 +132,7 @@ fn main() {
 
         for (stage, name) in [(Stages::Vae, "vae"), (Stages::Diffusion, "diffusion"), (Stages::Qv, "qv")] {
             let mut clock = StepClock::default();
-            train(&cfg, &data, "bench", &out, stage, false, &mut clock).expect("stage trains");
+            train(&cfg, &data, &TrainOptions::new(&out).dataset_name("bench").stages(stage), &mut clock).expect("stage trains");
             let summary: serde_json::Value =
                 serde_json::from_slice(&std::fs::read(out.join("summary.json")).expect("summary written")).expect("summary is JSON");
             let s = &summary[name];

@@ -7,8 +7,9 @@ use candle_nn::VarMap;
 use diar::data::Dataset;
 use diar::train::adam::{Adam, AdamConfig};
 use diar::train::per::PrioritizedReplay;
-use diar::train::run::{Silent, load_tensors, read_metrics};
-use diar::train::{Stages, TrainConfig};
+use diar::train::checkpoint::load_tensors as load_on;
+use diar::train::run_dir::read_metrics;
+use diar::train::{Silent, Stages, TrainConfig, TrainOptions};
 use rand::SeedableRng;
 
 use crate::common::{arr, assert_close, reference, tensor, values};
@@ -130,6 +131,16 @@ fn tiny_config() -> TrainConfig {
     c
 }
 
+/// Trains `stages` of `cfg` on `data` into `out` on the CPU.
+fn run(cfg: &TrainConfig, data: &Dataset, out: &Path, stages: Stages, resume: bool) -> diar::Result<diar::bundle::Manifest> {
+    let opts = TrainOptions::new(out).dataset_name("tiny").stages(stages).resume(resume);
+    diar::train::train(cfg, data, &opts, &mut Silent)
+}
+
+fn load_tensors(path: &Path) -> std::collections::HashMap<String, Tensor> {
+    load_on(path, &Device::Cpu).unwrap()
+}
+
 fn first_last(path: &Path, key: &str) -> (f64, f64) {
     let rows = read_metrics(path).unwrap();
     let vals: Vec<f64> = rows.iter().filter_map(|r| r.get(key).and_then(|v| v.as_f64())).collect();
@@ -145,15 +156,15 @@ fn every_stage_learns_on_tiny_data_and_the_bundle_serves() {
     let data = tiny_dataset();
     let mut cfg = tiny_config();
     cfg.qv.select = diar::train::config::QvSelect::BestValTd;
-    let m = diar::train::train(&cfg, &data, "tiny", tmp.path(), Stages::All, false, &mut Silent).unwrap();
+    let m = run(&cfg, &data, tmp.path(), Stages::All, false).unwrap();
     assert!(m.provenance.notes.starts_with("trained"), "{}", m.provenance.notes);
     for (stage, key) in [("vae", "loss"), ("diffusion", "loss"), ("qv", "loss_q"), ("qv", "val_td")] {
         let (first, last) = first_last(&tmp.path().join(format!("metrics/{stage}.jsonl")), key);
         assert!(last < first, "{stage}: {key} did not fall ({first} -> {last})");
     }
     // Best-val-TD selection: the bundle serves the checkpointed best Q and V.
-    let best_q = load_tensors(&tmp.path().join("checkpoints/qv/best-q.safetensors")).unwrap();
-    let served_q = load_tensors(&tmp.path().join("bundle/q.safetensors")).unwrap();
+    let best_q = load_tensors(&tmp.path().join("checkpoints/qv/best-q.safetensors"));
+    let served_q = load_tensors(&tmp.path().join("bundle/q.safetensors"));
     for (k, t) in &best_q {
         assert_eq!(values(t), values(&served_q[k]), "{k}");
     }
@@ -182,13 +193,13 @@ fn the_ldcq_target_learns_records_itself_and_resumes_from_its_sampled_table() {
     // PER's β anneals over `qv.steps`: hold it fixed so that a shorter first run is a prefix.
     cfg.qv.per_beta_end = cfg.qv.per_beta_start;
     let straight = tempfile::tempdir().unwrap();
-    diar::train::train(&cfg, &data, "tiny", straight.path(), Stages::All, false, &mut Silent).unwrap();
+    run(&cfg, &data, straight.path(), Stages::All, false).unwrap();
     let (first, last) = first_last(&straight.path().join("metrics/qv.jsonl"), "loss_q");
     assert!(last < first, "loss_q did not fall ({first} -> {last})");
     let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(straight.path().join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["qv"]["q_target"], "max_q");
     let buffer = summary["qv"]["buffer_segments"].as_u64().unwrap() as usize;
-    let table = load_tensors(&straight.path().join("checkpoints/qv/next-latents-0000.safetensors")).unwrap();
+    let table = load_tensors(&straight.path().join("checkpoints/qv/next-latents-0000.safetensors"));
     assert_eq!(table["latents"].dims(), [buffer, cfg.qv.num_latents, cfg.models.q.latent_dim]);
 
     // Stop half-way, resume: the same weights, and the table is read back, not sampled again.
@@ -200,37 +211,141 @@ fn the_ldcq_target_learns_records_itself_and_resumes_from_its_sampled_table() {
     }
     let mut half = cfg.clone();
     half.qv.steps = cfg.qv.checkpoint_every;
-    diar::train::train(&half, &data, "tiny", split.path(), Stages::Qv, false, &mut Silent).unwrap();
+    run(&half, &data, split.path(), Stages::Qv, false).unwrap();
     let part = split.path().join("checkpoints/qv/next-latents-0000.safetensors");
     let written = std::fs::metadata(&part).unwrap().modified().unwrap();
-    diar::train::train(&cfg, &data, "tiny", split.path(), Stages::Qv, true, &mut Silent).unwrap();
+    run(&cfg, &data, split.path(), Stages::Qv, true).unwrap();
     assert_eq!(std::fs::metadata(&part).unwrap().modified().unwrap(), written, "the table was sampled again");
-    let a = load_tensors(&straight.path().join("weights/q.safetensors")).unwrap();
-    let b = load_tensors(&split.path().join("weights/q.safetensors")).unwrap();
+    let a = load_tensors(&straight.path().join("weights/q.safetensors"));
+    let b = load_tensors(&split.path().join("weights/q.safetensors"));
     for (k, t) in &a {
         assert!(values(t) == values(&b[k]), "{k} differs after the resume");
     }
 }
 
+/// The metrics log of `stage` in `dir` without its wall-clock column.
+fn logged(dir: &Path, stage: &str) -> Vec<serde_json::Map<String, serde_json::Value>> {
+    let mut rows = read_metrics(&dir.join(format!("metrics/{stage}.jsonl"))).unwrap();
+    for r in &mut rows {
+        r.remove("elapsed_s");
+    }
+    rows
+}
+
+fn same_tensors(a: &Path, b: &Path) {
+    let (a_t, b_t) = (load_tensors(a), load_tensors(b));
+    assert_eq!(a_t.len(), b_t.len(), "{}", a.display());
+    for (k, t) in &a_t {
+        assert_eq!(values(t), values(&b_t[k]), "{}: {k}", a.display());
+    }
+}
+
 #[test]
-fn resumed_training_is_identical_to_an_uninterrupted_run() {
+fn every_stage_resumed_half_way_logs_the_same_losses_and_weights_as_a_straight_run() {
     let data = tiny_dataset();
     let mut cfg = tiny_config();
-    cfg.vae.max_steps = 20;
-    cfg.vae.eval_every = 10;
-    cfg.vae.checkpoint_every = 10;
-    let straight = tempfile::tempdir().unwrap();
-    diar::train::train(&cfg, &data, "tiny", straight.path(), Stages::Vae, false, &mut Silent).unwrap();
-    let split = tempfile::tempdir().unwrap();
+    (cfg.vae.max_steps, cfg.diffusion.max_steps, cfg.qv.steps) = (20, 20, 20);
+    (cfg.vae.eval_every, cfg.diffusion.eval_every, cfg.qv.eval_every) = (10, 10, 10);
+    (cfg.vae.checkpoint_every, cfg.diffusion.checkpoint_every, cfg.qv.checkpoint_every) = (10, 10, 10);
+    // PER's β anneals over `qv.steps`: hold it fixed so that a shorter first run is a prefix.
+    cfg.qv.per_beta_end = cfg.qv.per_beta_start;
     let mut half = cfg.clone();
-    half.vae.max_steps = 10;
-    diar::train::train(&half, &data, "tiny", split.path(), Stages::Vae, false, &mut Silent).unwrap();
-    diar::train::train(&cfg, &data, "tiny", split.path(), Stages::Vae, true, &mut Silent).unwrap();
-    let a = load_tensors(&straight.path().join("checkpoints/vae/skill.safetensors")).unwrap();
-    let b = load_tensors(&split.path().join("checkpoints/vae/skill.safetensors")).unwrap();
-    assert_eq!(a.len(), b.len());
-    for (k, t) in &a {
-        assert_eq!(values(t), values(&b[k]), "{k}");
+    (half.vae.max_steps, half.diffusion.max_steps, half.qv.steps) = (10, 10, 10);
+    let straight = tempfile::tempdir().unwrap();
+    let split = tempfile::tempdir().unwrap();
+    for (stage, name, nets) in [
+        (Stages::Vae, "vae", &["skill", "prior"][..]),
+        (Stages::Diffusion, "diffusion", &["denoiser"][..]),
+        (Stages::Qv, "qv", &["q", "value"][..]),
+    ] {
+        run(&cfg, &data, straight.path(), stage, false).unwrap();
+        run(&half, &data, split.path(), stage, false).unwrap();
+        run(&cfg, &data, split.path(), stage, true).unwrap();
+        let (a, b) = (logged(straight.path(), name), logged(split.path(), name));
+        assert_eq!(a.last().unwrap()["step"], 20, "{name}");
+        assert_eq!(a, b, "{name}: the resumed run logged other values");
+        for net in nets {
+            same_tensors(&straight.path().join(format!("weights/{net}.safetensors")), &split.path().join(format!("weights/{net}.safetensors")));
+            let latest = format!("checkpoints/{name}/{net}.safetensors");
+            same_tensors(&straight.path().join(&latest), &split.path().join(&latest));
+        }
+    }
+}
+
+#[test]
+fn every_impossible_setting_is_refused_before_any_work_naming_its_field() {
+    type Edit = fn(&mut TrainConfig);
+    let cases: &[(&str, Edit)] = &[
+        ("name", |c| c.name = "two words".into()),
+        ("data.horizon", |c| c.data.horizon = 0),
+        ("data.gamma", |c| c.data.gamma = 1.5),
+        ("data.val_fraction", |c| c.data.val_fraction = 1.0),
+        ("data.val_fraction", |c| c.data.val_fraction = -0.1),
+        ("data.val_fraction", |c| c.data.val_fraction = f64::NAN),
+        ("models.q.latent_dim", |c| c.models.q.latent_dim = 7),
+        ("models.value.obs_dim", |c| c.models.value.obs_dim = 3),
+        ("models.skill.horizon", |c| c.models.skill.horizon = 9),
+        ("models.skill.latent_dim", |c| c.models.skill.latent_dim = 0),
+        ("models.aux_denoiser", |c| c.models.aux_denoiser.heads = 3),
+        ("models.denoiser", |c| c.models.denoiser.widths.clear()),
+        ("models.schedule", |c| c.models.schedule.steps = 1),
+        ("models.aux_denoiser_steps", |c| c.models.aux_denoiser_steps = 0),
+        ("vae.batch", |c| c.vae.batch = 0),
+        ("vae.epochs", |c| c.vae.epochs = 0.0),
+        ("vae.eval_every", |c| c.vae.eval_every = 0),
+        ("vae.checkpoint_every", |c| c.vae.checkpoint_every = 0),
+        ("vae.adam.lr", |c| c.vae.adam.lr = 0.0),
+        ("vae.adam.beta2", |c| c.vae.adam.beta2 = 1.0),
+        ("diffusion.batch", |c| c.diffusion.batch = 0),
+        ("diffusion.eval_every", |c| c.diffusion.eval_every = 0),
+        ("diffusion.checkpoint_every", |c| c.diffusion.checkpoint_every = 0),
+        ("diffusion.drop_prob", |c| c.diffusion.drop_prob = 2.0),
+        ("diffusion.encode_stride", |c| c.diffusion.encode_stride = 0),
+        ("qv.steps", |c| c.qv.steps = 0),
+        ("qv.batch", |c| c.qv.batch = 0),
+        ("qv.eval_every", |c| c.qv.eval_every = 0),
+        ("qv.checkpoint_every", |c| c.qv.checkpoint_every = 0),
+        ("qv.expectile", |c| c.qv.expectile = 1.0),
+        ("qv.num_latents", |c| c.qv.num_latents = 0),
+        ("qv.buffer_stride", |c| c.qv.buffer_stride = 0),
+        ("qv.sampler", |c| c.qv.sampler = diar::diffusion::SamplerConfig::Ddim { steps: 0, eta: 0.0, extra_steps: 0 }),
+        ("planner.num_samples", |c| c.planner.num_samples = 0),
+    ];
+    let data = tiny_dataset();
+    let mut good = tiny_config();
+    good.set_dims(data.obs_dim(), data.act_dim());
+    good.validate().unwrap();
+    TrainConfig::paper().validate().unwrap();
+    TrainConfig::cpu().validate().unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    for (field, edit) in cases {
+        let mut c = good.clone();
+        edit(&mut c);
+        let e = c.validate().unwrap_err();
+        assert!(matches!(&e, diar::Error::InvalidInput { field: f, .. } if f == field), "{field}: {e}");
+        assert!(e.to_string().contains(field), "{field}: {e}");
+        // `train` refuses it before writing anything (the dimensions it fills in from the dataset
+        // are the only ones it may change).
+        if !field.ends_with("_dim") && !field.ends_with("horizon") || *field == "data.horizon" {
+            let out = tmp.path().join(field);
+            let e = run(&c, &data, &out, Stages::All, false).unwrap_err();
+            assert!(e.to_string().contains(field), "{field}: {e}");
+            assert!(!out.exists(), "{field}: the run directory was created");
+        }
+    }
+}
+
+#[test]
+fn a_loss_that_overflows_is_reported_as_divergence_with_its_stage_and_step() {
+    let ok = tiny_dataset();
+    // Actions of 1e30: the policy's Gaussian log-likelihood overflows f32 at the first step.
+    let huge: Vec<f32> = ok.actions().iter().map(|a| a * 1e30).collect();
+    let (obs, rew) = (ok.observations().to_vec(), ok.rewards().to_vec());
+    let data = Dataset::new(2, obs, 1, huge, rew, ok.terminals().to_vec(), ok.timeouts().to_vec()).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    match run(&tiny_config(), &data, tmp.path(), Stages::Vae, false) {
+        Err(diar::Error::Diverged { stage: "vae", what, value, step: 1 }) => assert!(what == "loss" && !value.is_finite()),
+        other => panic!("expected divergence at step 1, got {:?}", other.map(|m| m.provenance.notes)),
     }
 }
 

@@ -2,19 +2,23 @@
 //!
 //! ```text
 //! diar train {vae|diffusion|qv|all} --dataset FILE.hdf5 --out RUN_DIR [--preset paper|cpu]
-//!            [--config train.toml] [--resume] [--seed S] [--KEY VALUE]... [--set KEY=VALUE]...
-//! diar config [--preset P] [--set ...]          print the resolved configuration as TOML
+//!            [--config train.toml] [--resume] [--seed S] [--device cpu|cuda[:N]]
+//!            [--KEY VALUE]... [--set KEY=VALUE]...
+//! diar config [--preset P] [--config train.toml] [--KEY VALUE]... [--set ...] [--format json|toml]
+//!                                               print the resolved, checked configuration (JSON)
 //! diar plot RUN_DIR                             redraw RUN_DIR/plots/<stage>.png from the metrics logs
-//! diar inspect BUNDLE_DIR                        verify a bundle and print its manifest summary
+//! diar inspect BUNDLE_DIR [--device ...]        verify a bundle and print its manifest summary
 //! ```
+//!
+//! `--device` defaults to the environment variable `DIAR_DEVICE`, else `cpu`.
 
 use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::{Arg, ArgMatches, CommandFactory, FromArgMatches, Parser, Subcommand, ValueEnum};
-use diar::train::run::Progress;
-use diar::train::{Stages, TrainConfig};
+use diar::DeviceChoice;
+use diar::train::{Progress, Stages, TrainConfig, TrainOptions};
 use indicatif::{ProgressBar, ProgressStyle};
 
 #[derive(Parser)]
@@ -53,6 +57,19 @@ struct ConfigArgs {
     /// The per-key flags given (`--vae.adam.lr 1e-4` → `vae.adam.lr=1e-4`), applied before `--set`.
     #[arg(skip)]
     key_flags: Vec<String>,
+}
+
+#[derive(clap::Args)]
+struct DeviceArgs {
+    /// Compute device: cpu, cuda or cuda:N (CUDA needs a build with `--features cuda`).
+    #[arg(long, env = "DIAR_DEVICE", default_value = "cpu", value_name = "cpu|cuda[:N]")]
+    device: DeviceChoice,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Format {
+    Json,
+    Toml,
 }
 
 /// The hyper-parameter keys that get a flag of their own (`seed` and `name` have theirs above).
@@ -101,11 +118,17 @@ enum Command {
         resume: bool,
         #[command(flatten)]
         cfg: ConfigArgs,
+        #[command(flatten)]
+        device: DeviceArgs,
     },
-    /// Print the resolved configuration (TOML).
+    /// Print the resolved configuration: the preset, then `--config`, the per-key flags and
+    /// `--set`, with the networks' derived dimensions filled in, checked as `train` checks it.
     Config {
         #[command(flatten)]
         cfg: ConfigArgs,
+        /// `json` (pretty, the default) or `toml` (a file `--config` accepts).
+        #[arg(long, value_enum, default_value = "json")]
+        format: Format,
     },
     /// Draw a run's loss curves (`RUN_DIR/plots/STAGE.png`) from its metrics logs.
     Plot {
@@ -116,6 +139,8 @@ enum Command {
     Inspect {
         /// Bundle directory.
         bundle: PathBuf,
+        #[command(flatten)]
+        device: DeviceArgs,
     },
 }
 
@@ -137,6 +162,11 @@ fn resolve(args: &ConfigArgs) -> Result<TrainConfig> {
     for o in args.key_flags.iter().chain(&args.overrides) {
         cfg.apply_override(o)?;
     }
+    // The networks' dimensions follow the skill model's and `data.horizon` (training fills in
+    // the dataset's obs/act widths again), then the whole configuration is checked.
+    let (obs, act) = (cfg.models.skill.obs_dim, cfg.models.skill.act_dim);
+    cfg.set_dims(obs, act);
+    cfg.validate()?;
     Ok(cfg)
 }
 
@@ -207,12 +237,13 @@ fn main() -> Result<()> {
         .get_matches();
     let mut cli = Cli::from_arg_matches(&matches).map_err(|e| e.format(&mut Cli::command())).unwrap_or_else(|e| e.exit());
     match (&mut cli.command, matches.subcommand()) {
-        (Command::Train { cfg, .. } | Command::Config { cfg }, Some((_, sub))) => cfg.key_flags = given_key_flags(sub),
+        (Command::Train { cfg, .. } | Command::Config { cfg, .. }, Some((_, sub))) => cfg.key_flags = given_key_flags(sub),
         _ => {}
     }
     match cli.command {
-        Command::Train { stage, dataset, out, resume, cfg } => {
+        Command::Train { stage, dataset, out, resume, cfg, device } => {
             let mut config = resolve(&cfg)?;
+            let device = device.device.open()?;
             let stem = dataset.file_stem().and_then(|s| s.to_str()).unwrap_or("dataset").to_string();
             if cfg.name.is_none() {
                 // maze2d-umaze-v1 → maze2d-umaze
@@ -227,12 +258,16 @@ fn main() -> Result<()> {
                 StageArg::Qv => Stages::Qv,
                 StageArg::All => Stages::All,
             };
-            let manifest = diar::train::train(&config, &data, &stem, &out, stages, resume, &mut Bars { bar: None })?;
+            let opts = TrainOptions::new(&out).dataset_name(&stem).stages(stages).resume(resume).device(device);
+            let manifest = diar::train::train(&config, &data, &opts, &mut Bars { bar: None })?;
             eprintln!("bundle written: {} ({})", out.join("bundle").display(), manifest.provenance.notes);
         }
-        Command::Config { cfg } => {
+        Command::Config { cfg, format } => {
             let config = resolve(&cfg)?;
-            print!("{}", toml::to_string_pretty(&config)?);
+            match format {
+                Format::Json => println!("{}", serde_json::to_string_pretty(&config)?),
+                Format::Toml => print!("{}", toml::to_string_pretty(&config)?),
+            }
         }
         Command::Plot { run } => {
             let mut drawn = 0;
@@ -249,8 +284,8 @@ fn main() -> Result<()> {
                 bail!("{} has no metrics/<stage>.jsonl", run.display());
             }
         }
-        Command::Inspect { bundle } => {
-            let b = diar::Bundle::load(&bundle, &candle_core::Device::Cpu)?;
+        Command::Inspect { bundle, device } => {
+            let b = diar::Bundle::load(&bundle, &device.device.open()?)?;
             let m = &b.manifest;
             println!("{} {} — obs {}, act {}, H {}, latent {}, T {}", m.name, m.version, m.obs_dim, m.act_dim, m.horizon, m.latent_dim, m.diffusion.steps);
             println!("dataset: {} ({} transitions)", m.dataset.name, m.dataset.transitions);

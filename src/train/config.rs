@@ -1,5 +1,8 @@
 //! Training configuration: every hyper-parameter of the three stages, with the paper's values
-//! (`paper` preset, Appendix A tables) and a `cpu` preset sized for a 2-core machine.
+//! (`paper` preset, Appendix A tables) and a `cpu` preset sized for a 2-core machine; the checks
+//! of a whole configuration are in `validate`.
+
+mod validate;
 
 use serde::{Deserialize, Serialize};
 
@@ -70,7 +73,7 @@ pub struct ModelsConfig {
     pub aux_denoiser_steps: usize,
 }
 
-/// Stage 1: β-VAE + transformer diffusion prior (Algorithm 3).
+/// Stage 1: β-VAE + auxiliary transformer denoiser (Algorithm 3).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct VaeStage {
@@ -84,11 +87,11 @@ pub struct VaeStage {
     pub adam: AdamConfig,
     /// KL weight β.
     pub beta: f64,
-    /// Min-SNR γ of the prior's loss.
+    /// Min-SNR γ of the auxiliary denoiser's loss (L4).
     pub min_snr_gamma: f64,
     /// Feed the state decoder a detached z (LDCQ), so its loss does not shape the encoder.
     pub detach_state_decoder: bool,
-    /// Train the prior on a detached z (LDCQ) instead of letting L4 reach the encoder.
+    /// Train the auxiliary denoiser on a detached z (LDCQ) instead of letting L4 reach the encoder.
     #[serde(alias = "prior_detach_z")]
     pub aux_detach_z: bool,
     /// Validation every this many steps.
@@ -380,7 +383,7 @@ impl TrainConfig {
             .ok_or_else(|| crate::Error::invalid("override", format!("expected key.path=value, got {spec:?}")))?;
         let value: serde_json::Value =
             serde_json::from_str(raw).unwrap_or_else(|_| serde_json::Value::String(raw.to_string()));
-        let mut root = serde_json::to_value(&*self).map_err(|e| crate::Error::Config(e.to_string()))?;
+        let mut root = serde_json::to_value(&*self).map_err(crate::Error::json("the training configuration"))?;
         let mut node = &mut root;
         for key in path.split('.') {
             node = node

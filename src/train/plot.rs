@@ -12,7 +12,7 @@ use std::sync::Once;
 
 use plotters::prelude::*;
 
-use super::run::read_metrics;
+use super::run_dir::read_metrics;
 use crate::error::{Error, Result};
 
 /// Columns of the metrics log that are not plotted (bookkeeping and schedules).
@@ -101,10 +101,10 @@ pub fn loss_curves(stage: &str, metrics: &Path, out: &Path) -> Result<usize> {
     let rows = read_metrics(metrics)?;
     let panels = panels(&rows);
     if panels.is_empty() {
-        return Err(Error::Config(format!("{}: nothing to plot", metrics.display())));
+        return Err(Error::Artifact { path: metrics.to_path_buf(), reason: "nothing to plot".into() });
     }
     if let Some(dir) = out.parent() {
-        std::fs::create_dir_all(dir).map_err(plot_error)?;
+        std::fs::create_dir_all(dir).map_err(Error::io(dir))?;
     }
     let cols = COLUMNS.min(panels.len());
     let grid = panels.len().div_ceil(cols);
