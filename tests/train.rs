@@ -333,6 +333,20 @@ fn every_impossible_setting_is_refused_before_any_work_naming_its_field() {
             assert!(!out.exists(), "{field}: the run directory was created");
         }
     }
+    // A valid horizon longer than the dataset leaves no segment to train on.
+    let mut c = good.clone();
+    c.data.horizon = data.len() + 1;
+    let out = tmp.path().join("long-horizon");
+    let e = run(&c, &data, &out, Stages::All, false).unwrap_err();
+    assert!(matches!(&e, diar::Error::InvalidInput { field, .. } if field == "data.horizon"), "{e}");
+    assert!(!out.exists(), "the run directory was created");
+    // A network the bundle manifest would refuse is refused before stage 1, not after it.
+    let mut c = good.clone();
+    c.models.skill.hidden = 1 << 17;
+    let out = tmp.path().join("oversized");
+    let e = run(&c, &data, &out, Stages::All, false).unwrap_err();
+    assert!(e.to_string().contains("networks.skill.config.hidden"), "{e}");
+    assert!(!out.exists(), "the run directory was created");
 }
 
 #[test]

@@ -12,19 +12,11 @@ use crate::bundle::{
 use crate::data::{Dataset, Statistics};
 use crate::error::Result;
 
-/// Writes `OUT/bundle` from the trained weights present in `OUT/weights` (seeded-random for the
-/// rest; the provenance lists the stages complete).
-pub(super) fn write_bundle(
-    cfg: &TrainConfig,
-    run: &RunDir,
-    stats: &Statistics,
-    data: &Dataset,
-    dataset_name: &str,
-    summary: &serde_json::Value,
-) -> Result<Manifest> {
+/// The manifest of the run's bundle, provenance and untrained networks left to fill in.
+pub(super) fn manifest(cfg: &TrainConfig, stats: &Statistics, data: &Dataset, dataset_name: &str) -> Manifest {
     let m = &cfg.models;
     let (a_lo, a_hi) = action_bounds(data);
-    let mut manifest = Manifest {
+    Manifest {
         format_version: FORMAT_VERSION,
         name: cfg.name.clone(),
         version: format!("{}-seed{}", env!("CARGO_PKG_VERSION"), cfg.seed),
@@ -51,7 +43,20 @@ pub(super) fn write_bundle(
         dataset: DatasetInfo { name: dataset_name.to_string(), transitions: data.len() as u64, sha256: None },
         provenance: Provenance::default(),
         untrained_networks: Vec::new(),
-    };
+    }
+}
+
+/// Writes `OUT/bundle` from the trained weights present in `OUT/weights` (seeded-random for the
+/// rest; the provenance lists the stages complete).
+pub(super) fn write_bundle(
+    cfg: &TrainConfig,
+    run: &RunDir,
+    stats: &Statistics,
+    data: &Dataset,
+    dataset_name: &str,
+    summary: &serde_json::Value,
+) -> Result<Manifest> {
+    let mut manifest = manifest(cfg, stats, data, dataset_name);
     let mut w: BundleWeights = random_weights(&manifest, cfg.seed)?;
     let mut complete = Vec::new();
     for (name, slot) in [("skill", &mut w.skill), ("denoiser", &mut w.denoiser), ("q", &mut w.q), ("value", &mut w.value)] {

@@ -7,14 +7,14 @@ use std::path::PathBuf;
 use candle_core::{Device, Tensor};
 
 use super::checkpoint::{load_tensors, save_tensors};
-use super::export::write_bundle;
+use super::export::{self, write_bundle};
 use super::progress::Progress;
 use super::random::stage_rng;
 use super::run_dir::{RunDir, write_json};
 use super::split::DataSplit;
 use super::stage::StageContext;
 use super::{TrainConfig, denoiser, qv, vae};
-use crate::bundle::Manifest;
+use crate::bundle::{MANIFEST_FILE, Manifest};
 use crate::data::{Dataset, SegmentIndex, Statistics};
 use crate::error::{Error, Result};
 
@@ -86,24 +86,28 @@ impl TrainOptions {
 }
 
 /// Trains the stages of `opts` with the hyper-parameters `cfg` on `data`; returns the manifest
-/// of the bundle written to `OUT/bundle`. The configuration is checked ([`TrainConfig::validate`])
-/// before anything is written.
+/// of the bundle written to `OUT/bundle`. The configuration is checked ([`TrainConfig::validate`],
+/// and against the bundle manifest's limits) and the dataset's segments indexed before anything
+/// is written.
 pub fn train(cfg: &TrainConfig, data: &Dataset, opts: &TrainOptions, progress: &mut dyn Progress) -> Result<Manifest> {
     let mut cfg = cfg.clone();
     cfg.set_dims(data.obs_dim(), data.act_dim());
     cfg.validate()?;
-    let out = opts.out.as_path();
-    let run = RunDir::create(out)?;
-    write_json(&out.join("train_config.json"), &cfg)?;
-    let stats = Statistics::compute(data);
     let t0 = std::time::Instant::now();
     let seg = SegmentIndex::build(data, cfg.data.horizon, cfg.data.gamma, cfg.data.split.into())?;
-    progress.message(&format!("{} segments of H = {} indexed in {:.2} s", seg.len(), cfg.data.horizon, t0.elapsed().as_secs_f64()));
     if seg.is_empty() {
         let reason = format!("{} leaves no segment in a dataset of {} transitions", cfg.data.horizon, data.len());
         return Err(Error::invalid("data.horizon", reason));
     }
+    progress.message(&format!("{} segments of H = {} indexed in {:.2} s", seg.len(), cfg.data.horizon, t0.elapsed().as_secs_f64()));
+    // Every segment but the validation ones trains (at least one of each from two segments on).
     let split = DataSplit::new(seg.len(), cfg.data.val_fraction, &mut stage_rng(cfg.seed, "split"));
+    let stats = Statistics::compute(data);
+    let out = opts.out.as_path();
+    // The bundle written after each stage must pass the manifest's checks (name, sizes).
+    export::manifest(&cfg, &stats, data, &opts.dataset_name).validate_structure(&out.join("bundle").join(MANIFEST_FILE))?;
+    let run = RunDir::create(out)?;
+    write_json(&out.join("train_config.json"), &cfg)?;
 
     let summary_path = out.join("summary.json");
     let mut summary: serde_json::Value = std::fs::read(&summary_path)
