@@ -274,43 +274,24 @@ fn every_stage_resumed_half_way_logs_the_same_losses_and_weights_as_a_straight_r
 
 #[test]
 fn every_impossible_setting_is_refused_before_any_work_naming_its_field() {
-    type Edit = fn(&mut TrainConfig);
-    let cases: &[(&str, Edit)] = &[
-        ("name", |c| c.name = "two words".into()),
-        ("data.horizon", |c| c.data.horizon = 0),
-        ("data.gamma", |c| c.data.gamma = 1.5),
-        ("data.val_fraction", |c| c.data.val_fraction = 1.0),
-        ("data.val_fraction", |c| c.data.val_fraction = -0.1),
-        ("data.val_fraction", |c| c.data.val_fraction = f64::NAN),
-        ("models.q.latent_dim", |c| c.models.q.latent_dim = 7),
-        ("models.value.obs_dim", |c| c.models.value.obs_dim = 3),
-        ("models.skill.horizon", |c| c.models.skill.horizon = 9),
-        ("models.skill.latent_dim", |c| c.models.skill.latent_dim = 0),
-        ("models.aux_denoiser", |c| c.models.aux_denoiser.heads = 3),
-        ("models.denoiser", |c| c.models.denoiser.widths.clear()),
-        ("models.schedule", |c| c.models.schedule.steps = 1),
-        ("models.aux_denoiser_steps", |c| c.models.aux_denoiser_steps = 0),
-        ("vae.batch", |c| c.vae.batch = 0),
-        ("vae.epochs", |c| c.vae.epochs = 0.0),
-        ("vae.eval_every", |c| c.vae.eval_every = 0),
-        ("vae.checkpoint_every", |c| c.vae.checkpoint_every = 0),
-        ("vae.adam.lr", |c| c.vae.adam.lr = 0.0),
-        ("vae.adam.beta2", |c| c.vae.adam.beta2 = 1.0),
-        ("diffusion.batch", |c| c.diffusion.batch = 0),
-        ("diffusion.eval_every", |c| c.diffusion.eval_every = 0),
-        ("diffusion.checkpoint_every", |c| c.diffusion.checkpoint_every = 0),
-        ("diffusion.drop_prob", |c| c.diffusion.drop_prob = 2.0),
-        ("diffusion.encode_stride", |c| c.diffusion.encode_stride = 0),
-        ("qv.steps", |c| c.qv.steps = 0),
-        ("qv.batch", |c| c.qv.batch = 0),
-        ("qv.eval_every", |c| c.qv.eval_every = 0),
-        ("qv.checkpoint_every", |c| c.qv.checkpoint_every = 0),
-        ("qv.expectile", |c| c.qv.expectile = 1.0),
-        ("qv.num_latents", |c| c.qv.num_latents = 0),
-        ("qv.buffer_stride", |c| c.qv.buffer_stride = 0),
-        ("qv.sampler", |c| c.qv.sampler = diar::diffusion::SamplerConfig::Ddim { steps: 0, eta: 0.0, extra_steps: 0 }),
-        ("planner.num_samples", |c| c.planner.num_samples = 0),
+    // Overrides refused naming their own key...
+    let own_key = [
+        "name=two words", "data.horizon=0", "data.gamma=1.5", "data.val_fraction=1.0", "data.val_fraction=-0.1",
+        "models.q.latent_dim=7", "models.value.obs_dim=3", "models.skill.horizon=9", "models.skill.latent_dim=0",
+        "models.aux_denoiser_steps=0", "vae.batch=0", "vae.epochs=0", "vae.eval_every=0", "vae.checkpoint_every=0",
+        "vae.adam.lr=0", "vae.adam.beta2=1", "diffusion.batch=0", "diffusion.eval_every=0",
+        "diffusion.checkpoint_every=0", "diffusion.drop_prob=2", "diffusion.encode_stride=0", "qv.steps=0",
+        "qv.batch=0", "qv.eval_every=0", "qv.checkpoint_every=0", "qv.expectile=1", "qv.num_latents=0",
+        "qv.buffer_stride=0", "planner.num_samples=0",
     ];
+    // ...and ones refused naming the network, schedule or sampler they break.
+    let part = [
+        ("models.aux_denoiser", "models.aux_denoiser.heads=3"),
+        ("models.denoiser", "models.denoiser.widths=[]"),
+        ("models.schedule", "models.schedule.steps=1"),
+        ("qv.sampler", r#"qv.sampler={"kind":"ddim","steps":0,"eta":0.0,"extra_steps":0}"#),
+    ];
+    let cases = own_key.iter().map(|o| (o.split('=').next().unwrap(), *o)).chain(part);
     let data = tiny_dataset();
     let mut good = tiny_config();
     good.set_dims(data.obs_dim(), data.act_dim());
@@ -320,19 +301,22 @@ fn every_impossible_setting_is_refused_before_any_work_naming_its_field() {
     let tmp = tempfile::tempdir().unwrap();
     for (field, edit) in cases {
         let mut c = good.clone();
-        edit(&mut c);
+        c.apply_override(edit).unwrap();
         let e = c.validate().unwrap_err();
-        assert!(matches!(&e, diar::Error::InvalidInput { field: f, .. } if f == field), "{field}: {e}");
-        assert!(e.to_string().contains(field), "{field}: {e}");
+        assert!(matches!(&e, diar::Error::InvalidInput { field: f, .. } if f == field), "{edit}: {e}");
+        assert!(e.to_string().contains(field), "{edit}: {e}");
         // `train` refuses it before writing anything (the dimensions it fills in from the dataset
         // are the only ones it may change).
-        if !field.ends_with("_dim") && !field.ends_with("horizon") || *field == "data.horizon" {
-            let out = tmp.path().join(field);
+        if !field.ends_with("_dim") && !field.ends_with("horizon") || field == "data.horizon" {
+            let out = tmp.path().join(edit.replace(['/', '"', '{', '}', ' '], "_"));
             let e = run(&c, &data, &out, Stages::All, false).unwrap_err();
-            assert!(e.to_string().contains(field), "{field}: {e}");
-            assert!(!out.exists(), "{field}: the run directory was created");
+            assert!(e.to_string().contains(field), "{edit}: {e}");
+            assert!(!out.exists(), "{edit}: the run directory was created");
         }
     }
+    let mut c = good.clone();
+    c.data.val_fraction = f64::NAN;
+    assert!(c.validate().unwrap_err().to_string().contains("data.val_fraction"));
     // A valid horizon longer than the dataset leaves no segment to train on.
     let mut c = good.clone();
     c.data.horizon = data.len() + 1;
