@@ -2,7 +2,7 @@
 //! fixed inputs, committed under `fixtures/bundles/tiny-parity/`. This test fails when the Rust
 //! networks' outputs drift from the committed values; the Python package's numpy re-implementation
 //! (`client/python/tests/test_model_np.py` for the skill model and V,
-//! `client/python/tests/test_model_np_planning.py` for twin Q and the latent denoiser) is checked
+//! the same file for twin Q and the latent denoiser) is checked
 //! against the same values.
 //! Regenerate with `DIAR_REGEN_FIXTURES=1 cargo test --release -p diar-e2e np_parity`.
 

@@ -1,4 +1,5 @@
-"""The numpy re-implementation of the bundle networks matches the Rust outputs committed in
+"""The numpy re-implementation of the bundle networks (skill model and V in model_np, twin Q and
+the latent denoiser in model_np_planning) matches the Rust outputs committed in
 tests/fixtures/bundles/tiny-parity (which a Rust test keeps in step with the Rust code)."""
 import json
 from pathlib import Path
@@ -7,6 +8,7 @@ import numpy as np
 import pytest
 
 from diar_sim.model_np import Bundle
+from diar_sim.model_np_planning import load_planning_networks, sinusoidal
 
 FIXTURE = Path(__file__).resolve().parents[3] / "tests" / "fixtures" / "bundles" / "tiny-parity"
 
@@ -50,3 +52,35 @@ def test_a_wrong_weight_is_detected(ref):
     bundle.skill["policy.trunk.fc0.weight"] = bundle.skill["policy.trunk.fc0.weight"] + 1e-2
     with pytest.raises(AssertionError):
         close(bundle.policy(s, z)[0], arr(ref["policy_mean"]), "policy mean")
+
+
+def test_twin_q_matches_rust(ref):
+    q, _ = load_planning_networks(FIXTURE)
+    s, z = arr(ref["s"]), arr(ref["z"])
+    close(q.head("q1", s, z), arr(ref["q1"]), "q1")
+    close(q.head("q2", s, z), arr(ref["q2"]), "q2")
+    close(q.min_q(s, z), arr(ref["min_q"]), "min(q1, q2)")
+
+
+def test_denoiser_matches_rust_with_and_without_the_state(ref):
+    _, den = load_planning_networks(FIXTURE)
+    keep = arr(ref["denoiser_keep"])
+    got = den.x0(arr(ref["denoiser_z_t"]), arr(ref["denoiser_steps"]), arr(ref["s"]), keep)
+    close(got, arr(ref["denoiser_x0"]), "denoiser x0")
+    # The unconditional row really used the null embedding: with the state it differs.
+    cond = den.x0(arr(ref["denoiser_z_t"]), arr(ref["denoiser_steps"]), arr(ref["s"]), np.ones_like(keep))
+    assert np.abs(cond[1] - got[1]).max() > 1e-6
+
+
+def test_a_wrong_denoiser_weight_is_detected(ref):
+    _, den = load_planning_networks(FIXTURE)
+    den.p["down.1.film.weight"] = den.p["down.1.film.weight"] + 1e-2
+    got = den.x0(arr(ref["denoiser_z_t"]), arr(ref["denoiser_steps"]), arr(ref["s"]), arr(ref["denoiser_keep"]))
+    with pytest.raises(AssertionError):
+        close(got, arr(ref["denoiser_x0"]), "denoiser x0")
+
+
+def test_sinusoidal_embedding_closed_form():
+    e = sinusoidal(np.array([0.0, 2.0]), 4)
+    np.testing.assert_allclose(e[0], [0.0, 0.0, 1.0, 1.0])
+    np.testing.assert_allclose(e[1], [np.sin(2.0), np.sin(2.0 / 100.0), np.cos(2.0), np.cos(2.0 / 100.0)])

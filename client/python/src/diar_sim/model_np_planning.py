@@ -1,7 +1,7 @@
 """The planning networks of a bundle in numpy (float64): twin Q and the latent denoiser μψ.
 
 An independent reference for the Rust networks (``src/models/q.rs``, ``src/models/denoiser.rs``),
-written from their documented architecture; ``tests/test_model_np_planning.py`` checks it against
+written from their documented architecture; ``tests/test_model_np.py`` checks it against
 the Rust outputs committed with the tiny parity bundle.
 """
 
