@@ -6,7 +6,7 @@ against candle:
 
 * ``vae``       -- src/train/vae.rs: SkillModel (state-embedding MLP -> 2-layer bidirectional GRU
   -> Gaussian head; policy / state decoder / state prior Gaussian MLPs, ReLU, no LayerNorm) plus the
-  PriorTransformer auxiliary diffusion loss L4, one Adam over both networks.
+  AuxDenoiser auxiliary diffusion loss L4, one Adam over both networks.
   ``L = -mean log pi(a|s,z) + beta*KL(q||p(z|s0))/H - log f(s_{t+H}|s0, z.detach())/H + L4``,
   ``L4 = mean_B min(SNR(j),gamma)*||z.detach() - prior(z_j, j, s0)||^2``, j ~ U{1..prior_steps}.
 * ``diffusion`` -- src/train/diffusion.rs: the U-Net Denoiser, z0-prediction with Min-SNR-gamma
@@ -60,7 +60,7 @@ import torch
 
 from diar_sim.torch_models.blocks import bigru_loop
 from diar_sim.torch_models.config import add_config_args, configs_from_args
-from diar_sim.torch_models.networks import Denoiser, PriorTransformer, SkillEncoder, SkillModel, TwinQ, ValueNet
+from diar_sim.torch_models.networks import Denoiser, AuxDenoiser, SkillEncoder, SkillModel, TwinQ, ValueNet
 from diar_sim.torch_models.safetensors import read_safetensors
 from diar_sim.torch_models.stages import DiffusionStage, QvStage, VaeStage
 
@@ -73,7 +73,7 @@ def check_parameters(cfg, bundle_dir, prior_path):
     m = cfg["models"]
     nets = [("skill (encoder+policy+state_decoder+state prior)", SkillModel(m["skill"]),
              os.path.join(bundle_dir, "skill.safetensors")),
-            ("prior transformer (VAE aux. loss)", PriorTransformer(m["prior"]), prior_path),
+            ("prior transformer (VAE aux. loss)", AuxDenoiser(m["aux_denoiser"]), prior_path),
             ("denoiser (U-Net)", Denoiser(m["denoiser"]), os.path.join(bundle_dir, "denoiser.safetensors")),
             ("twin Q", TwinQ(m["q"]), os.path.join(bundle_dir, "q.safetensors")),
             ("value", ValueNet(m["value"]), os.path.join(bundle_dir, "value.safetensors"))]

@@ -34,8 +34,8 @@ def test_set_dims_fills_every_network_like_the_rust_set_dims():
     cfg = set_dims(load_config_json(CPU_JSON), obs_dim=29, act_dim=8)
     m = cfg["models"]
     assert (m["skill"]["obs_dim"], m["skill"]["act_dim"], m["skill"]["horizon"]) == (29, 8, cfg["data"]["horizon"])
-    assert {m[n]["obs_dim"] for n in ("prior", "denoiser", "q", "value")} == {29}
-    assert {m[n]["latent_dim"] for n in ("prior", "denoiser", "q")} == {m["skill"]["latent_dim"]}
+    assert {m[n]["obs_dim"] for n in ("aux_denoiser", "denoiser", "q", "value")} == {29}
+    assert {m[n]["latent_dim"] for n in ("aux_denoiser", "denoiser", "q")} == {m["skill"]["latent_dim"]}
     assert load_config_json(CPU_JSON)["models"]["skill"]["obs_dim"] == 4  # the file's dict is not changed
 
 
@@ -87,6 +87,10 @@ def test_the_json_fixture_is_the_cpu_preset_the_bundle_was_trained_with():
     it was trained with (the cpu preset), so every key both have must agree (name aside)."""
     fixture = load_config_json(CPU_JSON)
     trained = json.loads((BUNDLE / "manifest.json").read_text())["provenance"]["training"]["config"]
+    # The shipped bundle was trained before the auxiliary denoiser got its name (format 1).
+    trained["models"]["aux_denoiser"] = trained["models"].pop("prior")
+    trained["models"]["aux_denoiser_steps"] = trained["models"].pop("prior_steps")
+    trained["vae"]["aux_detach_z"] = trained["vae"].pop("prior_detach_z")
 
     def common(a, b, path=""):
         for k in set(a) & set(b):

@@ -24,7 +24,7 @@ def set_dims(cfg: dict, obs_dim: int, act_dim: int) -> dict:
     m = cfg["models"]
     latent = m["skill"]["latent_dim"]
     m["skill"].update(obs_dim=obs_dim, act_dim=act_dim, horizon=cfg["data"]["horizon"])
-    for net in ("prior", "denoiser", "q"):
+    for net in ("aux_denoiser", "denoiser", "q"):
         m[net].update(obs_dim=obs_dim, latent_dim=latent)
     m["value"]["obs_dim"] = obs_dim
     return cfg

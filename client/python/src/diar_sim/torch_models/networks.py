@@ -53,7 +53,7 @@ class SkillModel(nn.Module):
 
 
 class PriorBlock(nn.Module):
-    """Pre-norm transformer block of src/models/prior_transformer.rs (GELU-erf FFN, always)."""
+    """Pre-norm transformer block of src/models/aux_denoiser.rs (GELU-erf FFN, always)."""
 
     def __init__(self, c):
         super().__init__()
@@ -71,8 +71,8 @@ class PriorBlock(nn.Module):
         return x + self.ff2(F.gelu(self.ff1(self.norm2(x))))
 
 
-class PriorTransformer(nn.Module):
-    """The VAE's diffusion prior: (z_j (B, latent), j (B,), s0 (B, obs)) -> predicted z0 (B, latent)."""
+class AuxDenoiser(nn.Module):
+    """The VAE's auxiliary denoiser: (z_j (B, latent), j (B,), s0 (B, obs)) -> predicted z0 (B, latent)."""
     def __init__(self, c):
         super().__init__()
         d = c["d_model"]

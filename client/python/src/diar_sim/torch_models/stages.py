@@ -9,21 +9,21 @@ import torch
 
 from .blocks import gauss_kl, gauss_log_prob
 from .diffusion import Schedule
-from .networks import Denoiser, PriorTransformer, SkillModel, TwinQ, ValueNet
+from .networks import Denoiser, AuxDenoiser, SkillModel, TwinQ, ValueNet
 from .optim import expectile, make_adam, optimise
 from .replay import PrioritizedReplay
 
 
 class VaeStage:
-    """Stage 1 (β-VAE + transformer prior) on ``n_segments`` synthetic H-step segments."""
+    """Stage 1 (β-VAE + auxiliary denoiser) on ``n_segments`` synthetic H-step segments."""
     def __init__(self, cfg, gru_impl, n_segments=4096):
         m, c = cfg["models"], cfg["vae"]
         self.c, self.h = c, cfg["data"]["horizon"]
         sk = m["skill"]
         self.latent, self.batch = sk["latent_dim"], c["batch"]
-        self.skill, self.prior = SkillModel(sk), PriorTransformer(m["prior"])
+        self.skill, self.prior = SkillModel(sk), AuxDenoiser(m["aux_denoiser"])
         self.skill.encoder.gru_impl = gru_impl
-        self.sched = Schedule(m["prior_steps"], m["schedule"]["beta_start"], m["schedule"]["beta_end"])
+        self.sched = Schedule(m["aux_denoiser_steps"], m["schedule"]["beta_start"], m["schedule"]["beta_end"])
         self.w = self.sched.min_snr_weights(c["min_snr_gamma"])
         self.params = list(self.skill.parameters()) + list(self.prior.parameters())
         self.opt = make_adam(self.params, c["adam"])
@@ -46,7 +46,7 @@ class VaeStage:
         kl = gauss_kl(mean, std, *sk.prior(s0)).mean() / h
         z_dec = z.detach() if c["detach_state_decoder"] else z
         state_nll = -gauss_log_prob(*sk.state_decoder(torch.cat([s0, z_dec], -1)), nxt).mean() / h
-        z_prior = z.detach() if c["prior_detach_z"] else z
+        z_prior = z.detach() if c["aux_detach_z"] else z
         js = torch.randint(1, self.sched.steps + 1, (b,))
         zj = self.sched.add_noise(z_prior, torch.randn(b, lat), js)
         pred = self.prior(zj, js.float(), s0)
