@@ -14,8 +14,6 @@ use crate::models::{DenoiserConfig, AuxDenoiserConfig, QConfig, SkillConfig, Val
 /// - 1: read and upgraded in memory on load (see [`Manifest::upgrade`]); nothing else changed, so
 ///   a format-1 bundle's weights load as they are.
 pub const FORMAT_VERSION: u32 = 2;
-/// The oldest manifest format this build still reads.
-pub const OLDEST_READABLE_FORMAT: u32 = 1;
 /// The networks a manifest may name in `untrained_networks`.
 pub const NETWORK_NAMES: [&str; 5] = ["skill", "denoiser", "q", "value", "aux_denoiser"];
 /// File name of the manifest inside a bundle directory.
@@ -33,6 +31,9 @@ pub struct NetworkEntry<C> {
     pub config: C,
 }
 
+/// The networks every bundle holds, in manifest order (the auxiliary denoiser is optional).
+pub const REQUIRED_NETWORK_NAMES: [&str; 4] = ["skill", "denoiser", "q", "value"];
+
 /// All networks of a bundle.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Networks {
@@ -48,6 +49,17 @@ pub struct Networks {
     /// `prior`.
     #[serde(default, alias = "prior", skip_serializing_if = "Option::is_none")]
     pub aux_denoiser: Option<NetworkEntry<AuxDenoiserConfig>>,
+}
+
+impl Networks {
+    /// The names (from [`NETWORK_NAMES`]) of the networks this bundle holds.
+    pub fn names(&self) -> Vec<&'static str> {
+        let mut names = REQUIRED_NETWORK_NAMES.to_vec();
+        if self.aux_denoiser.is_some() {
+            names.push("aux_denoiser");
+        }
+        names
+    }
 }
 
 /// Default planner settings shipped with a bundle (per-episode options override them).
@@ -198,11 +210,7 @@ impl Manifest {
         if self.format_version == 1 {
             if self.untrained_networks.is_empty() && self.provenance.created_by.to_ascii_lowercase().contains("random weights")
             {
-                let mut names = vec!["skill", "denoiser", "q", "value"];
-                if self.networks.aux_denoiser.is_some() {
-                    names.push("aux_denoiser");
-                }
-                self.untrained_networks = names.into_iter().map(String::from).collect();
+                self.untrained_networks = self.networks.names().into_iter().map(String::from).collect();
             }
             self.format_version = FORMAT_VERSION;
         }

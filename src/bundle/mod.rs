@@ -26,7 +26,7 @@ mod verify;
 pub use hash::sha256_hex;
 pub use load::Bundle;
 pub use manifest::{
-    DatasetInfo, FORMAT_VERSION, MANIFEST_FILE, NETWORK_NAMES, OLDEST_READABLE_FORMAT, Manifest, NetworkEntry, Networks, Normalization,
-    PlannerDefaults, Provenance,
+    DatasetInfo, FORMAT_VERSION, MANIFEST_FILE, Manifest, NETWORK_NAMES, NetworkEntry, Networks, Normalization,
+    PlannerDefaults, Provenance, REQUIRED_NETWORK_NAMES,
 };
 pub use save::{BundleWeights, save_bundle};

@@ -72,7 +72,7 @@ impl RandomBundleSpec {
         }
         
         
-        Manifest {
+        let mut manifest = Manifest {
             format_version: FORMAT_VERSION,
             name: self.name.clone(),
             version: "0.0.0-random".into(),
@@ -104,14 +104,10 @@ impl RandomBundleSpec {
                 notes: "random weights: for tests and benchmarks only, not a trained policy".into(),
                 ..Default::default()
             },
-            untrained_networks: {
-                let mut n = vec!["skill", "denoiser", "q", "value"];
-                if self.with_aux_denoiser {
-                    n.push("aux_denoiser");
-                }
-                n.into_iter().map(String::from).collect()
-            },
-        }
+            untrained_networks: Vec::new(),
+        };
+        manifest.untrained_networks = manifest.networks.names().into_iter().map(String::from).collect();
+        manifest
     }
 }
 

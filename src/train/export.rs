@@ -7,7 +7,8 @@ use super::checkpoint::load_tensors;
 use super::run_dir::RunDir;
 use crate::bundle::random::random_weights;
 use crate::bundle::{
-    BundleWeights, DatasetInfo, FORMAT_VERSION, Manifest, NetworkEntry, Networks, Provenance, save_bundle,
+    BundleWeights, DatasetInfo, FORMAT_VERSION, Manifest, NetworkEntry, Networks, Provenance, REQUIRED_NETWORK_NAMES,
+    save_bundle,
 };
 use crate::data::{Dataset, Statistics};
 use crate::error::Result;
@@ -59,7 +60,8 @@ pub(super) fn write_bundle(
     let mut manifest = manifest(cfg, stats, data, dataset_name);
     let mut w: BundleWeights = random_weights(&manifest, cfg.seed)?;
     let mut complete = Vec::new();
-    for (name, slot) in [("skill", &mut w.skill), ("denoiser", &mut w.denoiser), ("q", &mut w.q), ("value", &mut w.value)] {
+    let slots = [&mut w.skill, &mut w.denoiser, &mut w.q, &mut w.value];
+    for (name, slot) in REQUIRED_NETWORK_NAMES.into_iter().zip(slots) {
         let p = run.weights(name);
         if p.exists() {
             // The bundle is written from the CPU, whatever device trained the networks.
@@ -67,8 +69,8 @@ pub(super) fn write_bundle(
             complete.push(name);
         }
     }
-    manifest.untrained_networks =
-        ["skill", "denoiser", "q", "value"].into_iter().filter(|n| !complete.contains(n)).map(String::from).collect();
+    let untrained: Vec<&str> = REQUIRED_NETWORK_NAMES.into_iter().filter(|n| !complete.contains(n)).collect();
+    manifest.untrained_networks = untrained.iter().map(|n| n.to_string()).collect();
     let stages_done: Vec<&str> = ["vae", "diffusion", "qv"].into_iter().filter(|s| summary.get(*s).is_some()).collect();
     manifest.provenance = Provenance {
         created_by: format!("diar train {}", env!("CARGO_PKG_VERSION")),
@@ -79,8 +81,7 @@ pub(super) fn write_bundle(
         } else if complete.len() == 4 {
             format!("trained: stages {stages_done:?} in this run, the other networks' weights taken from OUT/weights")
         } else {
-            let random: Vec<&str> = ["skill", "denoiser", "q", "value"].into_iter().filter(|n| !complete.contains(n)).collect();
-            format!("PARTIAL: stages complete {stages_done:?}; seeded-random networks: {random:?}")
+            format!("PARTIAL: stages complete {stages_done:?}; seeded-random networks: {untrained:?}")
         },
         training: serde_json::json!({ "config": cfg, "stages": summary, "trained_networks": complete }),
     };
