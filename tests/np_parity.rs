@@ -44,7 +44,7 @@ fn rust_network_outputs_match_the_committed_parity_fixture() {
     let z = input(&[3, 16], 4);
     let pol = b.skill.policy(&s, &z).unwrap();
     let fut = b.skill.predict_future(&s, &z).unwrap();
-    let prior = b.skill.state_prior(&s).unwrap();
+    let state_prior = b.skill.state_prior(&s).unwrap();
     let v = b.value.forward(&s).unwrap();
     let q = b.q.min_q(&s, &z).unwrap();
     let (q1, q2) = b.q.forward(&s, &z).unwrap();
@@ -63,7 +63,7 @@ fn rust_network_outputs_match_the_committed_parity_fixture() {
         "policy_mean": json(&pol.mean),
         "policy_std": json(&pol.std),
         "state_decoder_mean": json(&fut.mean),
-        "prior_mean": json(&prior.mean),
+        "state_prior_mean": json(&state_prior.mean),
         "value": json(&v),
         "min_q": json(&q),
         "q1": json(&q1),

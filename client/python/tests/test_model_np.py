@@ -37,12 +37,12 @@ def test_encoder_matches_rust(bundle, ref):
     close(std, arr(ref["encoder_std"]), "encoder std")
 
 
-def test_decoders_prior_and_value_match_rust(bundle, ref):
+def test_decoders_state_prior_and_value_match_rust(bundle, ref):
     s, z = arr(ref["s"]), arr(ref["z"])
     close(bundle.policy(s, z)[0], arr(ref["policy_mean"]), "policy mean")
     close(bundle.policy(s, z)[1], arr(ref["policy_std"]), "policy std")
     close(bundle.predict_future(s, z)[0], arr(ref["state_decoder_mean"]), "state decoder")
-    close(bundle.prior(s)[0], arr(ref["prior_mean"]), "prior")
+    close(bundle.state_prior(s)[0], arr(ref["state_prior_mean"]), "state prior")
     close(bundle.value(s), arr(ref["value"]), "value")
 
 

@@ -164,7 +164,7 @@ class Bundle:
         """f(s_{t+H} | s_t, z): → (mean, std) (…, obs)."""
         return self._conditional("state_decoder.", np.concatenate([s, z], axis=-1))
 
-    def prior(self, s):
+    def state_prior(self, s):
         """p(z | s): → (mean, std) (…, latent)."""
         return self._conditional("prior.", np.asarray(s))
 
