@@ -20,6 +20,7 @@ pub mod data;
 pub mod device;
 pub mod diffusion;
 pub mod error;
+pub mod fused;
 pub mod models;
 pub mod nn;
 pub mod planner;

@@ -5,12 +5,14 @@
 //! * `models`: shapes, seeded determinism, every parameter trains, classifier-free guidance.
 //! * `sampler`: batching invariance and seeded determinism of latent sampling.
 //! * `bundle`: save → load round trip and each corrupt-bundle error.
+//! * `fused`: the fused CPU planner path against the candle networks.
 
 mod common;
 
 mod bundle;
 mod data;
 mod decisions;
+mod fused;
 mod golden;
 mod grpc;
 mod models;

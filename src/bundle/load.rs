@@ -2,12 +2,13 @@
 
 use std::path::{Path, PathBuf};
 
-use candle_core::Device;
+use candle_core::{DType, Device};
 
 use super::manifest::{MANIFEST_FILE, Manifest};
 use super::verify::load_network;
 use crate::diffusion::Schedule;
 use crate::error::BundleError;
+use crate::fused::FusedNetworks;
 use crate::models::{Denoiser, AuxDenoiser, SkillModel, TwinQ, ValueNet};
 
 /// Largest manifest accepted (bytes); a manifest is a few KB.
@@ -34,6 +35,10 @@ pub struct Bundle {
     pub schedule: Schedule,
     /// The device every network was built on (the planner computes there).
     pub device: Device,
+    /// The fused CPU copies of `denoiser` and `q` that the planner samples and ranks with (see
+    /// [`crate::fused`]); `None` off the CPU, or after [`Bundle::without_fused`]. Built from the
+    /// weights at load time: replace it if you replace those networks.
+    pub fused: Option<FusedNetworks>,
 }
 
 impl Bundle {
@@ -82,6 +87,29 @@ impl Bundle {
             Some(p) => Some(load_network(dir, &p.file, &p.sha256, device, |vb| AuxDenoiser::new(&p.config, vb))?),
             None => None,
         };
-        Ok(Self { dir: dir.to_path_buf(), manifest, skill, denoiser, q, value, aux_denoiser, schedule, device: device.clone() })
+        let fused = FusedNetworks::new(&denoiser, &q, device, DType::F32).map_err(|e| BundleError::Invalid {
+            path: mpath.clone(),
+            field: "networks".into(),
+            reason: format!("building the fused CPU networks: {e}"),
+        })?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            manifest,
+            skill,
+            denoiser,
+            q,
+            value,
+            aux_denoiser,
+            schedule,
+            device: device.clone(),
+            fused,
+        })
+    }
+
+    /// The same bundle planning with the candle networks only (the reference path; benches and
+    /// tests compare the two).
+    pub fn without_fused(mut self) -> Self {
+        self.fused = None;
+        self
     }
 }

@@ -59,16 +59,16 @@ impl Default for DenoiserConfig {
 
 /// A residual MLP block with FiLM time conditioning and a state input.
 #[derive(Debug, Clone)]
-struct ResBlock {
-    state_proj: Linear,
-    state_norm: LayerNorm,
-    fc1: Linear,
-    norm1: LayerNorm,
-    film: Linear,
-    fc2: Linear,
-    norm2: LayerNorm,
-    act: Activation,
-    width: usize,
+pub(crate) struct ResBlock {
+    pub(crate) state_proj: Linear,
+    pub(crate) state_norm: LayerNorm,
+    pub(crate) fc1: Linear,
+    pub(crate) norm1: LayerNorm,
+    pub(crate) film: Linear,
+    pub(crate) fc2: Linear,
+    pub(crate) norm2: LayerNorm,
+    pub(crate) act: Activation,
+    pub(crate) width: usize,
 }
 
 impl ResBlock {
@@ -128,10 +128,10 @@ impl ResBlock {
 
 /// A width change `GELU(LN(Linear))` between U-Net levels.
 #[derive(Debug, Clone)]
-struct Resize {
-    fc: Linear,
-    norm: LayerNorm,
-    act: Activation,
+pub(crate) struct Resize {
+    pub(crate) fc: Linear,
+    pub(crate) norm: LayerNorm,
+    pub(crate) act: Activation,
 }
 
 impl Resize {
@@ -148,17 +148,17 @@ impl Resize {
 /// `down_proj.{i}`, `up.{i}`, `up_proj.{i}`, `final_block`, `output`.
 #[derive(Debug, Clone)]
 pub struct Denoiser {
-    time: Mlp,
-    state: Mlp,
-    null_state: Tensor,
-    input: Linear,
-    down: Vec<ResBlock>,
-    down_proj: Vec<Resize>,
-    up: Vec<ResBlock>,
-    up_proj: Vec<Resize>,
-    final_block: ResBlock,
-    output: Linear,
-    cfg: DenoiserConfig,
+    pub(crate) time: Mlp,
+    pub(crate) state: Mlp,
+    pub(crate) null_state: Tensor,
+    pub(crate) input: Linear,
+    pub(crate) down: Vec<ResBlock>,
+    pub(crate) down_proj: Vec<Resize>,
+    pub(crate) up: Vec<ResBlock>,
+    pub(crate) up_proj: Vec<Resize>,
+    pub(crate) final_block: ResBlock,
+    pub(crate) output: Linear,
+    pub(crate) cfg: DenoiserConfig,
 }
 
 impl Denoiser {

@@ -42,9 +42,9 @@ impl Default for QConfig {
 /// One Q network. Parameter prefixes `state_enc`, `latent_enc`, `head`.
 #[derive(Debug, Clone)]
 pub struct QNet {
-    state_enc: Mlp,
-    latent_enc: Mlp,
-    head: Mlp,
+    pub(crate) state_enc: Mlp,
+    pub(crate) latent_enc: Mlp,
+    pub(crate) head: Mlp,
 }
 
 impl QNet {

@@ -65,6 +65,17 @@ impl Mlp {
         }
         Ok(Self { layers, activation: cfg.activation })
     }
+
+    /// The layers in order: each Linear, its optional LayerNorm and whether the activation
+    /// follows it.
+    pub fn layers(&self) -> &[(Linear, Option<LayerNorm>, bool)] {
+        &self.layers
+    }
+
+    /// The activation after every activated layer.
+    pub fn activation(&self) -> Activation {
+        self.activation
+    }
 }
 
 impl Module for Mlp {

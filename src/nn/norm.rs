@@ -27,6 +27,11 @@ impl LayerNorm {
         Ok(Self { weight, bias, eps: LAYER_NORM_EPS })
     }
 
+    /// The scale (`weight`), the shift (`bias`), each (dim,), and ε.
+    pub fn parameters(&self) -> (&Tensor, &Tensor, f64) {
+        (&self.weight, &self.bias, self.eps)
+    }
+
     /// The differentiable formulation, used whenever gradients may be needed.
     ///
     /// # Shapes

@@ -66,11 +66,26 @@ impl PolicyNetworks for Bundle {
         guidance: f64,
         noise: &mut [SeededNoise],
     ) -> Result<Tensor> {
-        sample_latents(&self.denoiser, &self.schedule, sampler, states, n, guidance, noise)
+        match &self.fused {
+            Some(f) => {
+                let k = states.dim(0)?;
+                let flat = states.flatten_all()?.to_vec1::<f32>()?;
+                let z = f.sample(&self.schedule, sampler, &flat, n, guidance, noise)?;
+                Ok(Tensor::from_vec(z, (k, n, self.manifest.latent_dim), &self.device)?)
+            }
+            None => sample_latents(&self.denoiser, &self.schedule, sampler, states, n, guidance, noise),
+        }
     }
 
     fn min_q(&self, states: &Tensor, latents: &Tensor) -> Result<Tensor> {
-        Ok(self.q.min_q_grouped(states, latents)?)
+        match &self.fused {
+            Some(f) => {
+                let (k, n, _) = latents.dims3()?;
+                let q = f.min_q(&states.flatten_all()?.to_vec1::<f32>()?, &latents.flatten_all()?.to_vec1::<f32>()?, n)?;
+                Ok(Tensor::from_vec(q, (k, n), &self.device)?)
+            }
+            None => Ok(self.q.min_q_grouped(states, latents)?),
+        }
     }
 
     fn value(&self, states: &Tensor) -> Result<Tensor> {
