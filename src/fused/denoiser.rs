@@ -11,7 +11,7 @@ use candle_core::{DType, Result};
 
 use super::dense::Dense;
 use super::mlp::FusedMlp;
-use super::rows::{Epilogue, Film, Norm};
+use super::rows::{Epilogue, Film, Norm, RowAdd};
 use crate::models::Denoiser;
 use crate::models::denoiser::{ResBlock, Resize};
 use crate::nn::Activation;
@@ -143,13 +143,25 @@ impl FusedDenoiser {
                 let mut s = vec![0.0; k * b.width];
                 b.state_proj.matmul(s_emb, k, &mut s);
                 let ep = Epilogue { norm: Some(&b.state_norm), film: None, act: None };
-                for row in s.chunks_exact_mut(b.width) {
-                    ep.apply(row, &b.state_proj.bias, None);
-                }
+                ep.apply_rows(&mut s, b.width, RowAdd::Same(&b.state_proj.bias), None);
                 b.s_part.forward(&s, k) // + fc1's bias
             })
             .collect();
         Condition { terms }
+    }
+
+    /// (in, out) of each GEMM of one latent row's pass, in order.
+    pub fn per_latent_gemms(&self) -> Vec<(usize, usize)> {
+        let mut v = vec![(self.input.input, self.input.output)];
+        for b in &self.blocks {
+            v.push((b.x_part.input, b.x_part.output));
+            v.push((b.fc2.input, b.fc2.output));
+        }
+        for l in self.down_proj.iter().chain(&self.up_proj) {
+            v.push((l.dense.input, l.dense.output));
+        }
+        v.push((self.output.input, self.output.output));
+        v
     }
 
     /// The FiLM factors at diffusion step `j` (the sinusoid of j, the time MLP, each block's FiLM).
@@ -208,16 +220,11 @@ impl FusedDenoiser {
         let mut h = vec![0.0; rows * d];
         blk.x_part.matmul(x, rows, &mut h);
         let ep1 = Epilogue { norm: Some(&blk.norm1), film: Some(&film), act: Some(self.act) };
-        for (r, row) in h.chunks_exact_mut(d).enumerate() {
-            let g = group(r);
-            ep1.apply(row, &term[g * d..(g + 1) * d], None);
-        }
+        ep1.apply_rows(&mut h, d, RowAdd::Grouped { terms: term, group }, None);
         let mut out = vec![0.0; rows * d];
         blk.fc2.matmul(&h, rows, &mut out);
         let ep2 = Epilogue { norm: Some(&blk.norm2), film: None, act: Some(self.act) };
-        for (row, xr) in out.chunks_exact_mut(d).zip(x.chunks_exact(d)) {
-            ep2.apply(row, &blk.fc2.bias, Some(xr));
-        }
+        ep2.apply_rows(&mut out, d, RowAdd::Same(&blk.fc2.bias), Some(&x[..rows * d]));
         out
     }
 
@@ -227,9 +234,7 @@ impl FusedDenoiser {
         let mut out = vec![0.0; rows * d];
         level.dense.matmul(x, rows, &mut out);
         let ep = Epilogue { norm: Some(&level.norm), film: None, act: Some(self.act) };
-        for (r, row) in out.chunks_exact_mut(d).enumerate() {
-            ep.apply(row, &level.dense.bias, skip.map(|s| &s[r * d..(r + 1) * d]));
-        }
+        ep.apply_rows(&mut out, d, RowAdd::Same(&level.dense.bias), skip);
         out
     }
 }

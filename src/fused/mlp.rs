@@ -3,7 +3,7 @@
 use candle_core::Result;
 
 use super::dense::Dense;
-use super::rows::{Epilogue, Norm};
+use super::rows::{Epilogue, Norm, RowAdd};
 use crate::nn::{Activation, Mlp};
 
 /// One layer: the GEMM, the optional LayerNorm, whether the activation follows.
@@ -23,10 +23,8 @@ impl Layer {
     /// `out = epilogue(x·Wᵀ + b)`; `x` (rows, in), `out` (rows, out).
     pub fn run(&self, x: &[f32], rows: usize, act: Activation, out: &mut [f32]) {
         self.dense.matmul(x, rows, out);
-        let ep = self.epilogue(act);
-        for row in out.chunks_exact_mut(self.dense.output).take(rows) {
-            ep.apply(row, &self.dense.bias, None);
-        }
+        let d = self.dense.output;
+        self.epilogue(act).apply_rows(&mut out[..rows * d], d, RowAdd::Same(&self.dense.bias), None);
     }
 }
 

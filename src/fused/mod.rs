@@ -63,6 +63,18 @@ impl FusedNetworks {
         self.sample_latents(schedule, sampler, states, n, guidance, noise)
     }
 
+    /// The (in, out) shape of every GEMM one latent row goes through in a re-plan of
+    /// `evaluations` denoiser calls followed by the Q ranking: the floor a re-plan's per-latent
+    /// work can approach (benches time these as plain GEMMs).
+    pub fn per_latent_gemms(&self, evaluations: usize) -> Vec<(usize, usize)> {
+        let mut v = Vec::new();
+        for _ in 0..evaluations {
+            v.extend(self.denoiser.per_latent_gemms());
+        }
+        v.extend(self.q.per_latent_gemms());
+        v
+    }
+
     /// min(Q1, Q2) of `n` latents per state.
     ///
     /// # Shapes

@@ -7,6 +7,7 @@ use candle_core::Result;
 
 use super::dense::Dense;
 use super::mlp::FusedMlp;
+use super::rows::RowAdd;
 use crate::models::{QNet, TwinQ};
 
 #[derive(Debug, Clone)]
@@ -40,11 +41,7 @@ impl Head {
         let d = first.dense.output;
         let mut h = vec![0.0; rows * d];
         self.first_z.matmul(&zf, rows, &mut h);
-        let ep = first.epilogue(self.head.act);
-        for (r, row) in h.chunks_exact_mut(d).enumerate() {
-            let g = group(r);
-            ep.apply(row, &term[g * d..(g + 1) * d], None);
-        }
+        first.epilogue(self.head.act).apply_rows(&mut h, d, RowAdd::Grouped { terms: term, group }, None);
         self.head.forward_from(1, &h, rows)
     }
 }
@@ -70,6 +67,17 @@ impl FusedTwinQ {
     /// The state terms of `k` states, (k, obs) row-major.
     pub fn condition(&self, states: &[f32], k: usize) -> QCondition {
         QCondition { terms: [self.heads[0].state_term(states, k), self.heads[1].state_term(states, k)] }
+    }
+
+    /// (in, out) of each GEMM of one latent row through both heads.
+    pub fn per_latent_gemms(&self) -> Vec<(usize, usize)> {
+        let mut v = Vec::new();
+        for h in &self.heads {
+            v.extend(h.latent_enc.layers.iter().map(|l| (l.dense.input, l.dense.output)));
+            v.push((h.first_z.input, h.first_z.output));
+            v.extend(h.head.layers[1..].iter().map(|l| (l.dense.input, l.dense.output)));
+        }
+        v
     }
 
     /// min(Q1, Q2) of `rows` latents (rows, latent), NaN where either head is; row `r` belongs to

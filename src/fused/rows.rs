@@ -4,7 +4,6 @@
 
 use candle_core::{DType, Result};
 
-use crate::nn::gelu::erf_f32;
 use crate::nn::{Activation, LayerNorm};
 
 /// A LayerNorm's scale and shift, (d,) each.
@@ -34,6 +33,14 @@ pub(crate) struct Film<'a> {
     pub shift: &'a [f32],
 }
 
+/// What a row gets added first: one vector for every row (a bias), or a per-group term (a bias
+/// plus a state's share of the layer): row `r` adds row `group(r)` of `terms` (groups, width).
+#[derive(Clone, Copy)]
+pub(crate) enum RowAdd<'a> {
+    Same(&'a [f32]),
+    Grouped { terms: &'a [f32], group: &'a dyn Fn(usize) -> usize },
+}
+
 /// What follows one GEMM, applied to each output row in this order:
 /// `+ add` → LayerNorm → FiLM → activation → `+ residual`.
 #[derive(Debug, Clone, Copy)]
@@ -44,52 +51,174 @@ pub(crate) struct Epilogue<'a> {
 }
 
 impl Epilogue<'_> {
-    /// Applies the chain to one row in place. `add`: the bias or a per-group term (d,);
-    /// `residual`: added after the activation (d,).
-    #[inline]
-    pub fn apply(&self, row: &mut [f32], add: &[f32], residual: Option<&[f32]>) {
-        super::dense::add(row, add);
-        if let Some(norm) = self.norm {
-            layer_norm(row, norm);
+    /// Applies the chain to every row of `out` (rows, width) in place; `residual`, when given, is
+    /// (rows, width) too. Runs the AVX2 + FMA build of the loop where the CPU has them.
+    pub fn apply_rows(&self, out: &mut [f32], width: usize, add: RowAdd<'_>, residual: Option<&[f32]>) {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU supports the features the function is compiled for.
+            return unsafe { self.apply_rows_avx2(out, width, add, residual) };
         }
-        if let Some(f) = self.film {
-            for ((x, &a), &b) in row.iter_mut().zip(f.scale1p).zip(f.shift) {
-                *x = *x * a + b;
+        self.apply_rows_generic::<false>(out, width, add, residual)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn apply_rows_avx2(&self, out: &mut [f32], width: usize, add: RowAdd<'_>, residual: Option<&[f32]>) {
+        self.apply_rows_generic::<true>(out, width, add, residual)
+    }
+
+    /// The loop, inlined into each build; `FMA` selects fused multiply-adds in the polynomials.
+    #[inline(always)]
+    fn apply_rows_generic<const FMA: bool>(&self, out: &mut [f32], width: usize, add: RowAdd<'_>, residual: Option<&[f32]>) {
+        for (r, row) in out.chunks_exact_mut(width).enumerate() {
+            let a = match add {
+                RowAdd::Same(v) => v,
+                RowAdd::Grouped { terms, group } => {
+                    let g = group(r);
+                    &terms[g * width..(g + 1) * width]
+                }
+            };
+            add_to(row, a);
+            if let Some(norm) = self.norm {
+                layer_norm(row, norm);
             }
-        }
-        if let Some(act) = self.act {
-            activate(row, act);
-        }
-        if let Some(r) = residual {
-            super::dense::add(row, r);
+            if let Some(f) = self.film {
+                for ((x, &s), &b) in row.iter_mut().zip(f.scale1p).zip(f.shift) {
+                    *x = *x * s + b;
+                }
+            }
+            if let Some(act) = self.act {
+                activate::<FMA>(row, act);
+            }
+            if let Some(res) = residual {
+                add_to(row, &res[r * width..(r + 1) * width]);
+            }
         }
     }
 }
 
+#[inline(always)]
+fn add_to(row: &mut [f32], v: &[f32]) {
+    for (x, &b) in row.iter_mut().zip(v) {
+        *x += b;
+    }
+}
+
+/// Sum over 8 interleaved accumulators (so the compiler can keep it in one SIMD register; a plain
+/// `iter().sum()` is a serial chain of dependent adds).
+#[inline(always)]
+fn sum_by_lanes(xs: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    let mut acc = [0f32; 8];
+    let chunks = xs.chunks_exact(8);
+    let tail: f32 = chunks.remainder().iter().map(|&x| f(x)).sum();
+    for c in chunks {
+        for (a, &x) in acc.iter_mut().zip(c) {
+            *a += f(x);
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
 /// In-place LayerNorm of one row (two-pass mean and variance).
-#[inline]
-pub(crate) fn layer_norm(row: &mut [f32], norm: &Norm) {
+#[inline(always)]
+fn layer_norm(row: &mut [f32], norm: &Norm) {
     let d = row.len() as f32;
-    let mean = row.iter().sum::<f32>() / d;
-    let var = row.iter().map(|&x| (x - mean) * (x - mean)).sum::<f32>() / d;
+    let mean = sum_by_lanes(row, |x| x) / d;
+    let var = sum_by_lanes(row, |x| (x - mean) * (x - mean)) / d;
     let rstd = 1.0 / (var + norm.eps).sqrt();
     for ((x, &w), &b) in row.iter_mut().zip(&norm.weight).zip(&norm.bias) {
         *x = (*x - mean) * rstd * w + b;
     }
 }
 
+/// `a·b + c`, fused when `FMA` (only in the build that has the instruction).
+#[inline(always)]
+fn mul_add<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if FMA { a.mul_add(b, c) } else { a * b + c }
+}
+
+/// erf(t) as the rational minimax form `t·P(t²)/Q(t²)` (P of degree 6, Q of degree 4 in t², t
+/// clamped to [−4, 4] where erf is ±1 in f32), the approximation Eigen and XLA use for f32 erf;
+/// max |error| 4.2e-7 (a test checks it against the candle path's polynomial erf). About half
+/// the multiply-adds of that degree-14 polynomial, and GELU is most of a block's epilogue.
+#[inline(always)]
+fn erf_rational<const FMA: bool>(t: f32) -> f32 {
+    const P: [f32; 7] = [
+        -2.726_142_3e-10,
+        2.770_681_4e-8,
+        -2.101_024e-6,
+        -5.692_506_4e-5,
+        -7.349_906_3e-4,
+        -2.954_6e-3,
+        -1.609_603_3e-2,
+    ];
+    const Q: [f32; 5] = [-1.456_607_2e-5, -2.133_740_6e-4, -1.682_827e-3, -7.373_329e-3, -1.426_473_9e-2];
+    let t = t.clamp(-4.0, 4.0);
+    let t2 = t * t;
+    let mut p = P[0];
+    for &c in &P[1..] {
+        p = mul_add::<FMA>(p, t2, c);
+    }
+    let mut q = Q[0];
+    for &c in &Q[1..] {
+        q = mul_add::<FMA>(q, t2, c);
+    }
+    t * p / q
+}
+
+/// GELU(x) = x·Φ(x) = ½x(1 + erf(x/√2)).
+#[inline(always)]
+fn gelu_erf<const FMA: bool>(x: f32) -> f32 {
+    0.5 * x * (1.0 + erf_rational::<FMA>(x * std::f32::consts::FRAC_1_SQRT_2))
+}
+
 /// In-place activation of a slice.
-#[inline]
-pub(crate) fn activate(xs: &mut [f32], act: Activation) {
+#[inline(always)]
+fn activate<const FMA: bool>(xs: &mut [f32], act: Activation) {
     match act {
         Activation::Relu => xs.iter_mut().for_each(|x| *x = x.max(0.0)),
-        Activation::GeluErf => {
-            xs.iter_mut().for_each(|x| *x = *x * 0.5 * (1.0 + erf_f32(*x * std::f32::consts::FRAC_1_SQRT_2)))
-        }
+        Activation::GeluErf => xs.iter_mut().for_each(|x| *x = gelu_erf::<FMA>(*x)),
         Activation::GeluTanh => xs.iter_mut().for_each(|x| {
             const C: f32 = 0.797_884_6; // √(2/π)
             *x = 0.5 * *x * (1.0 + (C * (*x + 0.044_715 * *x * *x * *x)).tanh())
         }),
         Activation::Silu => xs.iter_mut().for_each(|x| *x /= 1.0 + (-*x).exp()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::gelu::erf_f32;
+
+    #[test]
+    fn rational_erf_agrees_with_the_polynomial_erf_in_both_builds() {
+        // Both approximations are within 4.2e-7 of erf; together within 1e-6.
+        for i in -8000..=8000 {
+            let t = i as f32 * 1e-3;
+            let want = erf_f32(t);
+            for got in [erf_rational::<false>(t), erf_rational::<true>(t)] {
+                assert!((got - want).abs() <= 1e-6, "erf({t}): {got} vs {want}");
+            }
+        }
+        assert!((erf_rational::<false>(f32::INFINITY) - 1.0).abs() <= 1e-6);
+        assert!(erf_rational::<false>(f32::NAN).is_nan());
+    }
+
+    #[test]
+    fn layer_norm_by_lanes_matches_the_definition_for_any_width() {
+        for d in [1usize, 3, 8, 13, 128] {
+            let x: Vec<f32> = (0..d).map(|i| ((i * 37 % 11) as f32 - 5.0) * 0.3).collect();
+            let norm = Norm { weight: (0..d).map(|i| 1.0 + i as f32 * 0.01).collect(), bias: vec![0.5; d], eps: 1e-5 };
+            let mut got = x.clone();
+            layer_norm(&mut got, &norm);
+            let mean = x.iter().map(|&v| v as f64).sum::<f64>() / d as f64;
+            let var = x.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / d as f64;
+            for i in 0..d {
+                let want = (x[i] as f64 - mean) / (var + 1e-5).sqrt() * norm.weight[i] as f64 + 0.5;
+                assert!((got[i] as f64 - want).abs() < 1e-5, "d={d} i={i}: {} vs {want}", got[i]);
+            }
+        }
     }
 }

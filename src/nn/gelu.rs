@@ -27,14 +27,14 @@ const ERF_POLY: [f32; 15] = [
     -0.181_011_8,
     0.362_583_97,
 ];
-const CLAMP: f32 = 3.9;
+const ERF_CLAMP: f32 = 3.9;
 const FRAC_1_SQRT_2: f32 = std::f32::consts::FRAC_1_SQRT_2;
 
 /// erf(t), |error| ≤ 3.2e-7.
 #[inline(always)]
 pub fn erf_f32(t: f32) -> f32 {
-    let t = t.clamp(-CLAMP, CLAMP);
-    let s = (2.0 / (CLAMP * CLAMP)) * t * t - 1.0;
+    let t = t.clamp(-ERF_CLAMP, ERF_CLAMP);
+    let s = (2.0 / (ERF_CLAMP * ERF_CLAMP)) * t * t - 1.0;
     let mut acc = ERF_POLY[0];
     for &c in &ERF_POLY[1..] {
         acc = acc * s + c;
