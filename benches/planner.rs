@@ -1,122 +1,180 @@
-//! Planner benchmark: prints p50/p99 of a plain `act` (no re-plan) and of a re-plan for
-//! n ∈ {50, 100, 300, 500} × sampler ∈ {DDPM T+5, DDIM 10, DDIM 20} on a paper-sized random
-//! bundle (T = 500), with the FLOPs each implies and the GFLOP/s achieved.
+//! Planner benchmark on a shipped bundle (default `models/maze2d-large`), per thread count:
+//! - a plain `act` (no re-plan: V(s_now) + π(s, z*));
+//! - a re-plan (n latents, the bundle's DDIM-10, Q ranking, ŝ_{t+H}, V) on the candle networks
+//!   and on the fused CPU path (`diar::fused`), for one state × n = 500 and for 20 states × 100
+//!   (one evaluation call of 20 envs);
+//! - the plain-GEMM floor: only the GEMMs each latent row of that re-plan meets, as `gemm`-crate
+//!   products on the same rayon pool;
+//! - PyTorch's time for the same networks and batch, and numpy's / torch's plain-GEMM floor,
+//!   measured in the same run by `scripts/torch_replan.py` (skipped, with a note, when the Python
+//!   given by `DIAR_BENCH_PYTHON`, default `python3`, has no torch).
 //!
-//! `cargo bench --bench planner [-- --quick]` (RAYON_NUM_THREADS defaults to 1).
+//! Then the goals of issue #19 item 1 against those numbers.
+//!
+//! `cargo bench --bench planner [-- --quick] [-- --threads 1,2] [-- --bundle DIR] [-- --fused-only]`
 
-use std::sync::Arc;
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use candle_core::Device;
-use diar::bundle::Bundle;
-use diar::bundle::random::{RandomBundleSpec, write_random_bundle};
-use diar::diffusion::{SamplerConfig, Variance};
-use diar::models::Denoiser;
-use diar::nn::init::record_parameters;
-use diar::planner::Planner;
+use diar::Bundle;
+use diar::planner::{EpisodeOptions, Mode, Planner};
 
-fn percentiles(mut v: Vec<Duration>) -> (f64, f64) {
+fn arg(name: &str) -> Option<String> {
+    let args: Vec<String> = std::env::args().collect();
+    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1).cloned())
+}
+
+#[derive(Clone, Copy)]
+struct Stat {
+    p50: f64,
+    p99: f64,
+}
+
+fn stat(mut v: Vec<Duration>) -> Stat {
     v.sort();
     let ms = |d: Duration| d.as_secs_f64() * 1e3;
     let p = |q: f64| ms(v[((v.len() as f64 - 1.0) * q).round() as usize]);
-    (p(0.5), p(0.99))
+    Stat { p50: p(0.5), p99: p(0.99) }
 }
 
-fn linear_flops<T>(build: impl FnOnce(candle_nn::VarBuilder) -> candle_core::Result<T>, keep: impl Fn(&str) -> f64) -> f64 {
-    record_parameters(build)
-        .unwrap()
+fn time(reps: usize, mut f: impl FnMut()) -> Stat {
+    f();
+    stat((0..reps).map(|_| {
+        let t = Instant::now();
+        f();
+        t.elapsed()
+    }).collect())
+}
+
+/// Plain GEMMs `X (rows, in) · W (in, out)` for every shape, on the current rayon pool.
+fn gemm_floor(rows: usize, shapes: &[(usize, usize)], reps: usize) -> Stat {
+    let mats: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> = shapes
         .iter()
-        .filter(|(n, s)| s.shape.len() == 2 && n.ends_with("weight"))
-        .map(|(n, s)| 2.0 * (s.shape[0] * s.shape[1]) as f64 * keep(n))
-        .sum()
+        .map(|&(i, o)| (vec![0.5f32; rows * i], vec![0.25f32; i * o], vec![0f32; rows * o]))
+        .collect();
+    let mut mats = mats;
+    let threads = rayon::current_num_threads();
+    time(reps, || {
+        for ((x, w, y), &(i, o)) in mats.iter_mut().zip(shapes) {
+            // SAFETY: x is rows × i, w is i × o, y is rows × o, row-major.
+            unsafe {
+                gemm::gemm(rows, o, i, y.as_mut_ptr(), 1, o as isize, false, x.as_ptr(), 1, i as isize, w.as_ptr(), 1, o as isize, 0.0, 1.0, false, false, false, if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None });
+            }
+        }
+    })
+}
+
+fn torch(python: &str, bundle: &str, threads: usize, states: usize, n: usize, reps: usize) -> Result<serde_json::Value, String> {
+    let out = Command::new(python)
+        .args(["scripts/torch_replan.py", "--bundle", bundle, "--threads", &threads.to_string()])
+        .args(["--states", &states.to_string(), "--n", &n.to_string(), "--reps", &reps.to_string()])
+        .output()
+        .map_err(|e| format!("{python}: {e}"))?;
+    if !out.status.success() {
+        let err = String::from_utf8_lossy(&out.stderr);
+        return Err(err.lines().last().unwrap_or("failed").to_string());
+    }
+    serde_json::from_slice(&out.stdout).map_err(|e| e.to_string())
+}
+
+fn row(threads: usize, what: &str, s: Stat, gflop: Option<f64>, base: Option<f64>) {
+    let rate = gflop.map_or("-".into(), |g| format!("{:.1}", g / (s.p50 / 1e3)));
+    let ratio = base.map_or("-".into(), |b| format!("{:.2}x", s.p50 / b));
+    println!("| {threads} | {what:<44} | {:>9.3} | {:>9.3} | {rate:>7} | {ratio:>8} |", s.p50, s.p99);
 }
 
 fn main() {
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        // SAFETY: no other thread exists yet.
-        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
-    }
     let quick = std::env::args().any(|a| a == "--quick");
-    let dir = tempfile::tempdir().unwrap();
-    let spec = RandomBundleSpec { with_aux_denoiser: false, ..RandomBundleSpec::paper_sized("bench") };
-    write_random_bundle(dir.path(), &spec, 1).unwrap();
-    let bundle = Bundle::load(dir.path(), &Device::Cpu).unwrap();
+    // Only the fused rows (for profiling: `perf record … --fused-only`).
+    let fused_only = std::env::args().any(|a| a == "--fused-only");
+    let dir = arg("--bundle").unwrap_or_else(|| format!("{}/models/maze2d-large", env!("CARGO_MANIFEST_DIR")));
+    let threads: Vec<usize> = arg("--threads").unwrap_or_else(|| "1,2".into()).split(',').map(|t| t.parse().expect("--threads 1,2")).collect();
+    let python = std::env::var("DIAR_BENCH_PYTHON").unwrap_or_else(|_| "python3".into());
+    let reps = if quick { 10 } else { 40 };
+
+    let bundle = Bundle::load(std::path::Path::new(&dir), &Device::Cpu).expect("load the bundle");
+    let shapes_of = |evals: usize| bundle.fused.as_ref().expect("a CPU bundle has fused networks").per_latent_gemms(evals);
     let m = bundle.manifest.clone();
-    let planner = Arc::new(Planner::from_bundle(bundle).unwrap());
+    let evals = m.planner.sampler.network_evaluations(&bundle.schedule);
+    let shapes = shapes_of(evals);
+    let flops_row: f64 = shapes.iter().map(|&(i, o)| 2.0 * (i * o) as f64).sum();
+    let fused = std::sync::Arc::new(Planner::from_bundle(bundle.clone()).unwrap());
+    let candle = Planner::from_bundle(bundle.without_fused()).unwrap();
+
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    println!("bundle {} ({}), sampler {:?}, {evals} denoiser calls per re-plan", m.name, m.version, m.planner.sampler);
+    println!("per-latent GEMM work {:.3} MFLOP; load average {}", flops_row / 1e6, load.split_whitespace().take(3).collect::<Vec<_>>().join(" "));
+    println!();
+    println!("| threads | operation | p50 ms | p99 ms | GFLOP/s | vs fused |");
+    println!("|---|---|---|---|---|---|");
+
     let obs = [1.0f32, 2.0, 0.1, -0.1];
+    let mut goals = Vec::new();
+    for &t in &threads {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build().unwrap();
+        pool.install(|| {
+            // A plain act: the plan exists and the check passes (no-revaluation mode never re-plans
+            // before the horizon).
+            let mut opts: EpisodeOptions = fused.defaults().clone();
+            opts.mode = Mode::NoRevaluation;
+            let mut ep = fused.start_episode(opts, 0).unwrap();
+            ep.act(&obs).unwrap();
+            let mut times = Vec::new();
+            while times.len() < reps * 50 {
+                let t0 = Instant::now();
+                let d = ep.act(&obs).unwrap();
+                if d.replanned.is_none() {
+                    times.push(t0.elapsed());
+                }
+            }
+            row(t, "act, no re-plan (V + pi)", stat(times), None, None);
 
-    // Per-latent FLOPs of one grouped denoiser evaluation and of the Q ranking.
-    let den_row = linear_flops(|vb| Denoiser::new(&m.networks.denoiser.config, vb), |n| {
-        if n.starts_with("time.") || n.starts_with("state.") || n.contains(".film.") || n.contains(".state_proj.") {
-            0.0
-        } else if n.ends_with(".fc1.weight") && !n.contains("proj") {
-            0.5
-        } else {
-            1.0
-        }
-    });
-    let q_row = linear_flops(|vb| diar::models::TwinQ::new(&m.networks.q.config, vb), |n| if n.contains("state_enc") { 0.0 } else { 1.0 });
-
-    println!("RAYON_NUM_THREADS={} | paper-sized random bundle, T={}, H={}", std::env::var("RAYON_NUM_THREADS").unwrap_or_default(), m.diffusion.steps, m.horizon);
-    println!("| {:<34} | {:>5} | {:>10} | {:>10} | {:>9} | {:>8} |", "operation", "reps", "p50 ms", "p99 ms", "GFLOP", "GFLOP/s");
-    println!("|{}|-------|------------|------------|-----------|----------|", "-".repeat(36));
-
-    // Plain act: V(s_now) + π(s, z*) once a plan exists and the check passes.
-    let mut opts = planner.defaults().clone();
-    opts.mode = diar::planner::Mode::NoRevaluation;
-    opts.num_samples = 50;
-    let mut ep = planner.start_episode(opts, 0).unwrap();
-    ep.act(&obs).unwrap();
-    let reps = if quick { 200 } else { 2000 };
-    let mut times = Vec::with_capacity(reps);
-    let mut done = 0;
-    while done < reps {
-        let t = Instant::now();
-        let d = ep.act(&obs).unwrap();
-        let e = t.elapsed();
-        if d.replanned.is_none() {
-            times.push(e);
-            done += 1;
-        }
+            for (k, n) in [(1usize, 500usize), (20, 100)] {
+                let mut o = fused.defaults().clone();
+                o.num_samples = n;
+                let states: Vec<[f32; 4]> = (0..k).map(|i| [obs[0] + i as f32 * 0.1, obs[1], obs[2], obs[3]]).collect();
+                let refs: Vec<&[f32]> = states.iter().map(|s| s.as_slice()).collect();
+                let seeds: Vec<u64> = (0..k as u64).collect();
+                let gflop = flops_row * (k * n) as f64 / 1e9;
+                let f = time(reps, || drop(fused.plan(&refs, &o, &seeds).unwrap()));
+                let label = |w: &str| format!("re-plan {k} x n={n}, {w}");
+                row(t, &label("fused"), f, Some(gflop), Some(f.p50));
+                if fused_only {
+                    continue;
+                }
+                let c = time(reps.min(20), || drop(candle.plan(&refs, &o, &seeds).unwrap()));
+                let floor = gemm_floor(k * n, &shapes, reps);
+                row(t, &label("candle"), c, Some(gflop), Some(f.p50));
+                row(t, &label("GEMM floor (gemm crate)"), floor, Some(gflop), Some(f.p50));
+                let mut floor_best = floor.p50;
+                let mut torch_best = None;
+                match torch(&python, &dir, t, k, n, reps.min(20)) {
+                    Ok(j) => {
+                        for (key, what) in [("torch_mirror", "PyTorch, mirror"), ("torch_split", "PyTorch, split as fused"), ("gemm_numpy", "GEMM floor (numpy)"), ("gemm_torch", "GEMM floor (torch.mm)")] {
+                            let s = Stat { p50: j[key]["p50"].as_f64().unwrap_or(f64::NAN), p99: j[key]["p99"].as_f64().unwrap_or(f64::NAN) };
+                            row(t, &label(what), s, Some(gflop), Some(f.p50));
+                            if key.starts_with("gemm") {
+                                floor_best = floor_best.min(s.p50);
+                            } else {
+                                torch_best = Some(torch_best.map_or(s.p50, |b: f64| b.min(s.p50)));
+                            }
+                        }
+                    }
+                    Err(e) => println!("| {t} | {} | PyTorch not measured: {e} | | | |", label("PyTorch")),
+                }
+                if k == 1 {
+                    goals.push((t, f.p50, torch_best, floor_best));
+                }
+            }
+        });
     }
-    let (p50, p99) = percentiles(times);
-    println!("| {:<34} | {:>5} | {:>10.3} | {:>10.3} | {:>9} | {:>8} |", "act, no re-plan (V + pi)", reps, p50, p99, "-", "-");
-
-    let samplers = [
-        ("DDPM T+5", SamplerConfig::Ddpm { extra_steps: 5, variance: Variance::Beta }),
-        ("DDIM 10", SamplerConfig::Ddim { steps: 10, eta: 0.0, extra_steps: 0 }),
-        ("DDIM 20", SamplerConfig::Ddim { steps: 20, eta: 0.0, extra_steps: 0 }),
-    ];
-    for (label, sampler) in samplers {
-        for n in [50usize, 100, 300, 500] {
-            let mut o = planner.defaults().clone();
-            o.sampler = sampler.clone();
-            o.num_samples = n;
-            let evals = sampler.network_evaluations(planner.schedule()) as f64;
-            let flops = den_row * n as f64 * evals + q_row * n as f64;
-            let reps = match (&sampler, quick) {
-                (SamplerConfig::Ddpm { .. }, true) => 1,
-                (SamplerConfig::Ddpm { .. }, false) => 5,
-                (_, true) => 5,
-                (_, false) => 30,
-            };
-            let times: Vec<Duration> = (0..reps)
-                .map(|i| {
-                    let t = Instant::now();
-                    planner.plan(&[&obs], &o, &[i as u64]).unwrap();
-                    t.elapsed()
-                })
-                .collect();
-            let (p50, p99) = percentiles(times);
-            println!(
-                "| {:<34} | {:>5} | {:>10.2} | {:>10.2} | {:>9.3} | {:>8.2} |",
-                format!("re-plan n={n}, {label}"),
-                reps,
-                p50,
-                p99,
-                flops / 1e9,
-                flops / (p50 / 1e3) / 1e9
-            );
-        }
+    println!();
+    println!("Goals (issue #19 item 1; one state, n = 500, the bundle's sampler):");
+    println!("| threads | fused p50 ms (<= 25) | / best PyTorch (<= 0.8) | / best GEMM floor (<= 2.5) |");
+    println!("|---|---|---|---|");
+    for (t, f, tb, fl) in goals {
+        let vs_torch = tb.map_or("not measured".into(), |b| format!("{:.2}", f / b));
+        println!("| {t} | {f:.2} | {vs_torch} | {:.2} |", f / fl);
     }
 }
