@@ -13,12 +13,15 @@
 //! h' = (1 − z) ⊙ n + z ⊙ h,        h₀ = 0
 //! ```
 //!
-//! Input projections for all timesteps are computed with one matmul per direction; only the
-//! recurrent part runs step by step.
+//! Input projections for all timesteps are computed with one matmul per direction; the
+//! recurrence runs as one fused op ([`super::gru::gru_recurrence`]) on CPU f32 tensors and step
+//! by step from basic candle ops elsewhere (the reference formulation, also used by the tests).
 
 use candle_core::{D, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
 use serde::{Deserialize, Serialize};
+
+use super::gru::{gru_recurrence, supported};
 
 /// Configuration of a [`BiGru`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -34,7 +37,7 @@ pub struct BiGruConfig {
 #[derive(Debug, Clone)]
 struct Direction {
     w_ih_t: Tensor, // (in, 3H)
-    w_hh_t: Tensor, // (H, 3H)
+    w_hh: Tensor,   // (3H, H)
     b_ih: Tensor,   // (3H,)
     b_hh: Tensor,   // (3H,)
 }
@@ -47,23 +50,31 @@ impl Direction {
         let w_hh = vb.get_with_hints((3 * hidden, hidden), &format!("weight_hh_l{layer}{suffix}"), init)?;
         let b_ih = vb.get_with_hints(3 * hidden, &format!("bias_ih_l{layer}{suffix}"), init)?;
         let b_hh = vb.get_with_hints(3 * hidden, &format!("bias_hh_l{layer}{suffix}"), init)?;
-        Ok(Self { w_ih_t: w_ih.t()?, w_hh_t: w_hh.t()?, b_ih, b_hh })
+        Ok(Self { w_ih_t: w_ih.t()?, w_hh, b_ih, b_hh })
     }
 
-    /// Runs over `x` (B, T, in); returns per-timestep outputs in time order, each (B, H).
-    fn run(&self, x: &Tensor, hidden: usize, reverse: bool) -> Result<Vec<Tensor>> {
+    /// Input projections W_ih·x + b_ih of every timestep: (B, T, in) → (B, T, 3H).
+    fn input_projections(&self, x: &Tensor, hidden: usize) -> Result<Tensor> {
         let (b, t, input) = x.dims3()?;
-        let gi = x
-            .reshape((b * t, input))?
-            .matmul(&self.w_ih_t)?
-            .broadcast_add(&self.b_ih)?
-            .reshape((b, t, 3 * hidden))?;
+        x.reshape((b * t, input))?.matmul(&self.w_ih_t)?.broadcast_add(&self.b_ih)?.reshape((b, t, 3 * hidden))
+    }
+
+    /// Runs over `x` (B, T, in) with the fused recurrence; returns the outputs (B, T, H).
+    fn run(&self, x: &Tensor, hidden: usize, reverse: bool) -> Result<Tensor> {
+        gru_recurrence(&self.input_projections(x, hidden)?, &self.w_hh, &self.b_hh, reverse)
+    }
+
+    /// The reference formulation from basic candle ops, step by step: (B, T, in) → (B, T, H).
+    fn run_unfused(&self, x: &Tensor, hidden: usize, reverse: bool) -> Result<Tensor> {
+        let (b, t, _) = x.dims3()?;
+        let gi = self.input_projections(x, hidden)?;
+        let w_hh_t = self.w_hh.t()?;
         let mut h = Tensor::zeros((b, hidden), x.dtype(), x.device())?;
         let mut outs: Vec<Option<Tensor>> = vec![None; t];
         for step in 0..t {
             let idx = if reverse { t - 1 - step } else { step };
             let gi_t = gi.narrow(1, idx, 1)?.squeeze(1)?;
-            let gh = h.matmul(&self.w_hh_t)?.broadcast_add(&self.b_hh)?;
+            let gh = h.matmul(&w_hh_t)?.broadcast_add(&self.b_hh)?;
             let r = candle_nn::ops::sigmoid(&(gi_t.narrow(1, 0, hidden)? + gh.narrow(1, 0, hidden)?)?)?;
             let z = candle_nn::ops::sigmoid(
                 &(gi_t.narrow(1, hidden, hidden)? + gh.narrow(1, hidden, hidden)?)?,
@@ -74,7 +85,11 @@ impl Direction {
             h = (&n + (z * (h - &n)?)?)?;
             outs[idx] = Some(h.clone());
         }
-        Ok(outs.into_iter().map(|o| o.expect("every timestep visited. This is a bug.")).collect())
+        let outs: Vec<Tensor> = outs.into_iter().flatten().collect();
+        if outs.len() != t {
+            candle_core::bail!("the GRU visited {} of {t} timesteps. This is a bug.", outs.len())
+        }
+        Tensor::stack(&outs, 1)
     }
 }
 
@@ -128,21 +143,27 @@ impl BiGru {
     /// # Shapes
     /// `x`: (B, T, input_size) → output (B, T, 2H), h_n (2·layers, B, H).
     pub fn forward(&self, x: &Tensor) -> Result<BiGruOutput> {
+        self.forward_with(x, supported(x))
+    }
+
+    /// [`BiGru::forward`] with the fused recurrence (`fused`) or the reference formulation.
+    fn forward_with(&self, x: &Tensor, fused: bool) -> Result<BiGruOutput> {
         let mut input = x.clone();
         let mut finals = Vec::with_capacity(2 * self.layers.len());
         for (fwd, bwd) in &self.layers {
-            let f = fwd.run(&input, self.hidden, false)?;
-            let b = bwd.run(&input, self.hidden, true)?;
-            let t = f.len();
-            finals.push(f[t - 1].clone());
-            finals.push(b[0].clone());
-            let per_step: Vec<Tensor> = f
-                .iter()
-                .zip(&b)
-                .map(|(f, b)| Tensor::cat(&[f, b], 1))
-                .collect::<Result<_>>()?;
-            input = Tensor::stack(&per_step, 1)?;
+            let (f, b) = if fused {
+                (fwd.run(&input, self.hidden, false)?, bwd.run(&input, self.hidden, true)?)
+            } else {
+                (fwd.run_unfused(&input, self.hidden, false)?, bwd.run_unfused(&input, self.hidden, true)?)
+            };
+            let t = f.dim(1)?;
+            finals.push(f.narrow(1, t - 1, 1)?.squeeze(1)?);
+            finals.push(b.narrow(1, 0, 1)?.squeeze(1)?);
+            input = Tensor::cat(&[&f, &b], 2)?;
         }
         Ok(BiGruOutput { output: input, h_n: Tensor::stack(&finals, 0)? })
     }
 }
+
+#[cfg(test)]
+mod tests;

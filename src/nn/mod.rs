@@ -5,7 +5,9 @@
 pub mod activation;
 pub mod bigru;
 pub mod gelu;
+pub mod gru;
 pub mod init;
+pub mod kernel;
 pub mod mlp;
 pub mod norm;
 pub mod time_embedding;
