@@ -1,7 +1,7 @@
 //! Training-speed benchmark: optimiser steps per second of each stage, `cpu` and `paper` presets.
 //!
 //! `cargo bench --bench train` (set `RAYON_NUM_THREADS`; it defaults to 1 here; `--quick` times
-//! fewer steps). Each stage runs through the real `diar::train::train` entry point on a synthetic
+//! fewer steps; `--preset cpu|paper` and `--stage vae|diffusion|qv` time only those). Each stage runs through the real `diar::train::train` entry point on a synthetic
 //! maze2d-shaped dataset (obs 4, act 2, H = 30), so a timed step is exactly what a training run
 //! does: batch gather, forward, backward, Adam, and (Q/V) PER and Polyak updates. Step times come
 //! from the gaps between consecutive `Progress::step` events; the first steps are warm-up and
@@ -99,7 +99,13 @@ fn main() {
         // SAFETY: no other thread exists yet.
         unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
     }
-    let quick = std::env::args().any(|a| a == "--quick");
+    let args: Vec<String> = std::env::args().collect();
+    let quick = args.iter().any(|a| a == "--quick");
+    // `--preset P` / `--stage S` (repeatable) restrict the table; none means all.
+    let picked = |flag: &str, name: &str| {
+        let chosen: Vec<&String> = args.windows(2).filter(|w| w[0] == flag).map(|w| &w[1]).collect();
+        chosen.is_empty() || chosen.iter().any(|c| *c == name)
+    };
     let (warmup, timed) = if quick { (2, 8) } else { (3, 30) };
     let data = synthetic_maze(40_000);
     let out = std::env::temp_dir().join(format!("diar-train-bench-{}", std::process::id()));
@@ -112,7 +118,7 @@ fn main() {
     );
     println!("| preset | stage     | batch | rows/step | steps | median ms | p90 ms | steps/s | set-up            | full budget (umaze) |");
     println!("|--------|-----------|-------|-----------|-------|-----------|--------|---------|-------------------|---------------------|");
-    for preset in ["cpu", "paper"] {
+    for preset in ["cpu", "paper"].into_iter().filter(|p| picked("--preset", p)) {
         let full = TrainConfig::preset(preset).expect("known preset");
         let mut cfg = full.clone();
         let steps = (warmup + timed + 1) as u64;
@@ -130,9 +136,19 @@ fn main() {
         cfg.qv.sampler = SamplerConfig::Ddim { steps: 10, eta: 0.0, extra_steps: 0 };
         let _ = std::fs::remove_dir_all(&out);
 
-        for (stage, name) in [(Stages::Vae, "vae"), (Stages::Diffusion, "diffusion"), (Stages::Qv, "qv")] {
+        let stages = [(Stages::Vae, "vae"), (Stages::Diffusion, "diffusion"), (Stages::Qv, "qv")];
+        // A stage left out of the table but needed by a later one trains for two untimed steps.
+        let last = stages.iter().rposition(|(_, n)| picked("--stage", n)).map_or(0, |i| i + 1);
+        for (stage, name) in stages.into_iter().take(last) {
+            let opts = TrainOptions::new(&out).dataset_name("bench").stages(stage);
+            if !picked("--stage", name) {
+                let mut short = cfg.clone();
+                (short.vae.max_steps, short.diffusion.max_steps, short.qv.steps) = (2, 2, 2);
+                train(&short, &data, &opts, &mut StepClock::default()).expect("stage trains");
+                continue;
+            }
             let mut clock = StepClock::default();
-            train(&cfg, &data, &TrainOptions::new(&out).dataset_name("bench").stages(stage), &mut clock).expect("stage trains");
+            train(&cfg, &data, &opts, &mut clock).expect("stage trains");
             let summary: serde_json::Value =
                 serde_json::from_slice(&std::fs::read(out.join("summary.json")).expect("summary written")).expect("summary is JSON");
             let s = &summary[name];
