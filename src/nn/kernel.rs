@@ -15,6 +15,45 @@ pub fn contiguous_f32<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) ->
     Ok(&data[start..end])
 }
 
+/// Whether the CPU has AVX2 and FMA: the fused kernels then run a copy of their element loops
+/// compiled for them (8 lanes instead of SSE2's 4; the arithmetic, and so every result, is the
+/// same: no operation is contracted into an FMA).
+pub fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Defines `$name`, which runs the `#[inline(always)]` function `$generic` (same arguments)
+/// compiled with AVX2 when [`has_avx2`], else as compiled for the baseline target.
+macro_rules! simd_dispatch {
+    ($(#[$doc:meta])* fn $name:ident => $generic:ident ($($arg:ident : $ty:ty),* $(,)?)) => {
+        $(#[$doc])*
+        #[allow(clippy::too_many_arguments)]
+        fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2,fma")]
+                #[allow(clippy::too_many_arguments)]
+                fn avx2($($arg: $ty),*) {
+                    $generic($($arg),*)
+                }
+                if $crate::nn::kernel::has_avx2() {
+                    // SAFETY: the CPU has the features `avx2` is compiled for.
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            $generic($($arg),*)
+        }
+    };
+}
+pub(crate) use simd_dispatch;
+
 /// A strided matrix inside a slice: element (i, j) is `data[offset + i·rs + j·cs]`.
 #[derive(Debug, Clone, Copy)]
 pub struct Mat {

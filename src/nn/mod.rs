@@ -4,6 +4,7 @@
 
 pub mod activation;
 pub mod bigru;
+pub mod fastmath;
 pub mod gelu;
 pub mod gru;
 pub mod init;
