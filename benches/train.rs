@@ -12,6 +12,9 @@
 //! The Q/V latent pool is sampled with DDIM-10 in both presets here; the paper's DDPM-(T+5) cost
 //! per state is `benches/core.rs`'s DDPM row.
 //!
+//! `cpu ms` is the process's CPU time (all threads) per step over the same window: on a shared
+//! machine it does not count the time other jobs held the cores.
+//!
 //! The last column projects each preset's full budget on maze2d-umaze (999 970 segments): the
 //! `cpu` preset's `max_steps`/`steps`, the paper's epochs × segments / batch.
 
@@ -31,18 +34,32 @@ fn load_average() -> String {
         .unwrap_or_else(|_| "unknown".into())
 }
 
-/// Records when each step finished.
+/// CPU time of this process, all threads (user + system), in ms: `/proc/self/stat`'s utime and
+/// stime, in USER_HZ = 100 ticks. Wall time alone misleads on a shared machine; CPU time over
+/// the timed window does not count the time other jobs held the cores.
+fn process_cpu_ms() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<f64> = rest.split_whitespace().skip(11).take(2).filter_map(|v| v.parse().ok()).collect();
+    f.iter().sum::<f64>() * 10.0
+}
+
+/// Records when each step finished (wall clock and process CPU time).
 #[derive(Default)]
 struct StepClock {
     stamps: Vec<Instant>,
+    cpu_ms: Vec<f64>,
 }
 
 impl Progress for StepClock {
     fn stage_start(&mut self, _stage: &str, _total: u64, _start: u64) {
         self.stamps.clear();
+        self.cpu_ms.clear();
     }
     fn step(&mut self, _step: u64, _metrics: &[(&str, f64)]) {
         self.stamps.push(Instant::now());
+        self.cpu_ms.push(process_cpu_ms());
     }
     fn message(&mut self, _msg: &str) {}
     fn stage_end(&mut self) {}
@@ -56,6 +73,12 @@ impl StepClock {
         gaps.sort_by(f64::total_cmp);
         let n = gaps.len();
         (gaps[n / 2], gaps[(n * 9 / 10).min(n - 1)], n)
+    }
+
+    /// Mean CPU time per step in ms over the same window as [`StepClock::step_ms`].
+    fn cpu_ms_per_step(&self, warmup: usize) -> f64 {
+        let c = &self.cpu_ms[warmup..];
+        (c[c.len() - 1] - c[0]) / (c.len() - 1) as f64
     }
 }
 
@@ -116,8 +139,8 @@ fn main() {
         data.len(),
         load_average()
     );
-    println!("| preset | stage     | batch | rows/step | steps | median ms | p90 ms | steps/s | set-up            | full budget (umaze) |");
-    println!("|--------|-----------|-------|-----------|-------|-----------|--------|---------|-------------------|---------------------|");
+    println!("| preset | stage     | batch | rows/step | steps | median ms | p90 ms | cpu ms | steps/s | set-up            | full budget (umaze) |");
+    println!("|--------|-----------|-------|-----------|-------|-----------|--------|--------|---------|-------------------|---------------------|");
     for preset in ["cpu", "paper"].into_iter().filter(|p| picked("--preset", p)) {
         let full = TrainConfig::preset(preset).expect("known preset");
         let mut cfg = full.clone();
@@ -153,6 +176,7 @@ fn main() {
                 serde_json::from_slice(&std::fs::read(out.join("summary.json")).expect("summary written")).expect("summary is JSON");
             let s = &summary[name];
             let (median, p90, n) = clock.step_ms(warmup);
+            let cpu = clock.cpu_ms_per_step(warmup);
             let (batch, rows, budget, setup) = match name {
                 "vae" => {
                     let b = full.vae.batch;
@@ -177,7 +201,7 @@ fn main() {
             };
             let hours = budget * median / 1e3 / 3600.0;
             println!(
-                "| {preset:<6} | {name:<9} | {batch:>5} | {rows:>9} | {n:>5} | {median:>9.1} | {p90:>6.1} | {:>7.2} | {setup:<17} | {budget:>8.0} steps {hours:>6.2} h |",
+                "| {preset:<6} | {name:<9} | {batch:>5} | {rows:>9} | {n:>5} | {median:>9.1} | {p90:>6.1} | {cpu:>6.1} | {:>7.2} | {setup:<17} | {budget:>8.0} steps {hours:>6.2} h |",
                 1e3 / median
             );
         }

@@ -132,14 +132,17 @@ def time_stage(step, warmup, steps, min_steps, budget):
     per = min(t_warm[-2:]) if len(t_warm) > 1 else t_warm[-1]
     n = steps if per * steps <= budget else max(min_steps, int(budget / per))
     ts = []
+    c0 = time.process_time()
     for _ in range(n):
         t0 = time.perf_counter()
         step()
         ts.append(time.perf_counter() - t0)
+    # Process CPU time (all threads) per step: unlike wall time, not inflated by other jobs.
+    cpu_ms = (time.process_time() - c0) / n * 1e3
     ms = sorted(t * 1e3 for t in ts)
     p90 = statistics.quantiles(ms, n=10, method="inclusive")[-1] if len(ms) > 1 else ms[0]
     med = statistics.median(ms)
-    return {"steps_timed": n, "warmup": len(t_warm), "median_ms": med, "p90_ms": p90, "mean_ms": statistics.fmean(ms),
+    return {"steps_timed": n, "warmup": len(t_warm), "median_ms": med, "p90_ms": p90, "cpu_ms": cpu_ms, "mean_ms": statistics.fmean(ms),
             "min_ms": ms[0], "steps_per_s": 1e3 / med, "times_ms": [t * 1e3 for t in ts]}
 
 
@@ -229,7 +232,8 @@ def time_all(a, presets, stages):
                           "loadavg_after": os.getloadavg()})
                 results.append(r)
                 print(f"  {pname:>6} {label:<18} {shape:<34} median {r['median_ms']:9.2f} ms  "
-                      f"p90 {r['p90_ms']:9.2f} ms  ({r['steps_timed']} steps, load {r['loadavg_after'][0]:.2f})",
+                      f"p90 {r['p90_ms']:9.2f} ms  cpu {r['cpu_ms']:9.2f} ms  "
+                      f"({r['steps_timed']} steps, load {r['loadavg_after'][0]:.2f})",
                       flush=True)
                 del st
     return results
@@ -258,11 +262,11 @@ def main():
           f"({(finished - started).total_seconds():.0f} s); load average (1/5/15 min) at start "
           f"{load0[0]:.2f}/{load0[1]:.2f}/{load0[2]:.2f}, at end {load1[0]:.2f}/{load1[1]:.2f}/{load1[2]:.2f} "
           f"on {os.cpu_count()} cores\n")
-    print("| preset | stage | batch | trained params | steps timed | median ms/step | p90 ms/step | steps/s | load1 |")
-    print("|---|---|---|---:|---:|---:|---:|---:|---:|")
+    print("| preset | stage | batch | trained params | steps timed | median ms/step | p90 ms/step | cpu ms/step | steps/s | load1 |")
+    print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for r in results:
         print(f"| {r['preset']} | {r['stage']} | {r['shape']} | {r['trained_params']:,} | {r['steps_timed']} | "
-              f"{r['median_ms']:.1f} | {r['p90_ms']:.1f} | {r['steps_per_s']:.2f} | {r['loadavg_after'][0]:.2f} |")
+              f"{r['median_ms']:.1f} | {r['p90_ms']:.1f} | {r['cpu_ms']:.1f} | {r['steps_per_s']:.2f} | {r['loadavg_after'][0]:.2f} |")
 
     if a.json:
         out = {"torch": torch.__version__, "python": platform.python_version(), "threads": a.threads,
