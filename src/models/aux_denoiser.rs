@@ -5,11 +5,11 @@
 //! [`super::Denoiser`].
 
 use candle_core::{D, Module, Result, Tensor};
-use candle_nn::{Init, Linear, VarBuilder, linear};
+use candle_nn::{Init, VarBuilder};
 use serde::{Deserialize, Serialize};
 
 use crate::diffusion::Denoise;
-use crate::nn::{Activation, LayerNorm, sinusoidal_embedding};
+use crate::nn::{Activation, LayerNorm, Linear, linear, sinusoidal_embedding};
 
 /// Configuration of the [`AuxDenoiser`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -75,7 +75,7 @@ impl Block {
         let attn = candle_nn::ops::softmax(&scores, D::Minus1)?;
         let out = attn.matmul(&v)?.transpose(1, 2)?.contiguous()?.reshape((b, n, d))?;
         let x = (x + self.proj.forward(&out)?)?;
-        let h = Activation::GeluErf.apply(&self.ff1.forward(&self.norm2.forward(&x)?)?)?;
+        let h = self.ff1.forward_act(&self.norm2.forward(&x)?, Some(Activation::GeluErf))?;
         x + self.ff2.forward(&h)?
     }
 }

@@ -16,11 +16,11 @@
 //! weight has no effect; here it does, and a test checks it.)
 
 use candle_core::{D, Module, Result, Tensor};
-use candle_nn::{Init, Linear, VarBuilder, linear};
+use candle_nn::{Init, VarBuilder};
 use serde::{Deserialize, Serialize};
 
 use crate::diffusion::Denoise;
-use crate::nn::{Activation, LayerNorm, Mlp, MlpConfig, sinusoidal_embedding};
+use crate::nn::{Activation, LayerNorm, Linear, Mlp, MlpConfig, linear, sinusoidal_embedding};
 
 /// Configuration of the [`Denoiser`]. Defaults follow LDCQ's U-Net (widths 128/32/16/8, time and
 /// state embeddings of 256, GELU).
@@ -111,10 +111,7 @@ impl ResBlock {
         let w_x = w.narrow(1, 0, d)?.contiguous()?;
         let w_s = w.narrow(1, d, d)?.contiguous()?;
         let s = self.state_norm.forward(&self.state_proj.forward(s_emb)?)?;
-        let mut s_part = s.matmul(&w_s.t()?)?;
-        if let Some(b) = self.fc1.bias() {
-            s_part = s_part.broadcast_add(b)?;
-        }
+        let s_part = s.matmul(&w_s.t()?)?.broadcast_add(self.fc1.bias())?;
         let h = x.matmul(&w_x.t()?)?.reshape((k, rows / k, d))?.broadcast_add(&s_part.unsqueeze(1)?)?;
         let h = self.norm1.forward(&h.reshape((rows, d))?)?;
         let film = self.film.forward(t_emb)?;

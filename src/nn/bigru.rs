@@ -21,6 +21,7 @@ use candle_core::{D, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
 use serde::{Deserialize, Serialize};
 
+use super::bias_act::{FusedAct, bias_act};
 use super::gru::{gru_recurrence, supported};
 
 /// Configuration of a [`BiGru`].
@@ -53,21 +54,24 @@ impl Direction {
         Ok(Self { w_ih_t: w_ih.t()?, w_hh, b_ih, b_hh })
     }
 
-    /// Input projections W_ih·x + b_ih of every timestep: (B, T, in) → (B, T, 3H).
-    fn input_projections(&self, x: &Tensor, hidden: usize) -> Result<Tensor> {
+    /// Input projections W_ih·x + b_ih of every timestep, the bias added by the fused op
+    /// (`fused`) or by `broadcast_add`: (B, T, in) → (B, T, 3H).
+    fn input_projections(&self, x: &Tensor, hidden: usize, fused: bool) -> Result<Tensor> {
         let (b, t, input) = x.dims3()?;
-        x.reshape((b * t, input))?.matmul(&self.w_ih_t)?.broadcast_add(&self.b_ih)?.reshape((b, t, 3 * hidden))
+        let y = x.reshape((b * t, input))?.matmul(&self.w_ih_t)?;
+        let y = if fused { bias_act(&y, &self.b_ih, FusedAct::Identity)? } else { y.broadcast_add(&self.b_ih)? };
+        y.reshape((b, t, 3 * hidden))
     }
 
     /// Runs over `x` (B, T, in) with the fused recurrence; returns the outputs (B, T, H).
     fn run(&self, x: &Tensor, hidden: usize, reverse: bool) -> Result<Tensor> {
-        gru_recurrence(&self.input_projections(x, hidden)?, &self.w_hh, &self.b_hh, reverse)
+        gru_recurrence(&self.input_projections(x, hidden, true)?, &self.w_hh, &self.b_hh, reverse)
     }
 
     /// The reference formulation from basic candle ops, step by step: (B, T, in) → (B, T, H).
     fn run_unfused(&self, x: &Tensor, hidden: usize, reverse: bool) -> Result<Tensor> {
         let (b, t, _) = x.dims3()?;
-        let gi = self.input_projections(x, hidden)?;
+        let gi = self.input_projections(x, hidden, false)?;
         let w_hh_t = self.w_hh.t()?;
         let mut h = Tensor::zeros((b, hidden), x.dtype(), x.device())?;
         let mut outs: Vec<Option<Tensor>> = vec![None; t];

@@ -47,6 +47,19 @@ fn phi_cdf(x: f32) -> f32 {
     0.5 * (1.0 + erf_f32(x * FRAC_1_SQRT_2))
 }
 
+/// GELU(x) = x·Φ(x).
+#[inline(always)]
+pub(crate) fn gelu_value(x: f32) -> f32 {
+    x * phi_cdf(x)
+}
+
+/// GELU'(x) = Φ(x) + x·φ(x).
+#[inline(always)]
+pub(crate) fn gelu_derivative(x: f32) -> f32 {
+    const INV_SQRT_2PI: f32 = 0.398_942_3;
+    phi_cdf(x) + x * INV_SQRT_2PI * super::fastmath::exp(-0.5 * x * x)
+}
+
 fn map_f32(storage: &CpuStorage, layout: &Layout, f: impl Fn(f32) -> f32) -> Result<(CpuStorage, Shape)> {
     let CpuStorage::F32(data) = storage else {
         candle_core::bail!("fast gelu supports f32 only")
@@ -66,7 +79,7 @@ impl CustomOp1 for GeluErfFast {
     }
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-        map_f32(storage, layout, |x| x * phi_cdf(x))
+        map_f32(storage, layout, gelu_value)
     }
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
@@ -83,8 +96,7 @@ impl CustomOp1 for GeluErfFastGrad {
     }
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-        const INV_SQRT_2PI: f32 = 0.398_942_3;
-        map_f32(storage, layout, |x| phi_cdf(x) + x * INV_SQRT_2PI * (-0.5 * x * x).exp())
+        map_f32(storage, layout, gelu_derivative)
     }
 }
 

@@ -2,10 +2,10 @@
 //! and V networks and the denoiser's embeddings.
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{Linear, VarBuilder, linear};
+use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 
-use super::{Activation, LayerNorm};
+use super::{Activation, LayerNorm, Linear, linear};
 
 /// Configuration of an [`Mlp`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -73,13 +73,16 @@ impl Module for Mlp {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let mut h = x.clone();
         for (fc, ln, activated) in &self.layers {
-            h = fc.forward(&h)?;
-            if let Some(ln) = ln {
-                h = ln.forward(&h)?;
-            }
-            if *activated {
-                h = self.activation.apply(&h)?;
-            }
+            let act = activated.then_some(self.activation);
+            h = match ln {
+                // Linear → LayerNorm → activation.
+                Some(ln) => {
+                    let n = ln.forward(&fc.forward(&h)?)?;
+                    if *activated { self.activation.apply(&n)? } else { n }
+                }
+                // Linear → activation, the bias and activation fused.
+                None => fc.forward_act(&h, act)?,
+            };
         }
         Ok(h)
     }

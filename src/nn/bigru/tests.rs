@@ -5,15 +5,7 @@ use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
 
 use super::{BiGru, BiGruConfig};
-
-/// max |a − b| / max(|b|, 1e-3) over all elements.
-fn rel_err(a: &Tensor, b: &Tensor) -> f32 {
-    let a = a.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-    let b = b.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-    assert_eq!(a.len(), b.len());
-    let scale = b.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
-    a.iter().zip(&b).fold(0f32, |m, (x, y)| m.max((x - y).abs())) / scale
-}
+use crate::nn::test_util::{assert_same_grads, rel_err};
 
 fn check(cfg: &BiGruConfig, batch: usize, steps: usize) {
     let dev = Device::Cpu;
@@ -35,12 +27,7 @@ fn check(cfg: &BiGruConfig, batch: usize, steps: usize) {
     vars.sort_by(|a, b| a.0.cmp(&b.0));
     assert_eq!(vars.len(), 8 * cfg.layers);
     vars.push(("input".into(), x));
-    for (name, var) in &vars {
-        let a = g_fused.get(var.as_tensor()).unwrap_or_else(|| panic!("fused: no gradient for {name}"));
-        let b = g_ref.get(var.as_tensor()).unwrap_or_else(|| panic!("reference: no gradient for {name}"));
-        let e = rel_err(a, b);
-        assert!(e < 1e-5, "gradient of {name}: relative error {e}");
-    }
+    assert_same_grads(&vars, &g_fused, &g_ref, 1e-5);
 }
 
 #[test]
