@@ -54,6 +54,24 @@ macro_rules! simd_dispatch {
 }
 pub(crate) use simd_dispatch;
 
+/// Σ_{i<n} f(i) in eight interleaved partial sums (lane l adds i ≡ l mod 8), which the
+/// compiler keeps in one vector register; a plain `sum` is one sequential chain of adds.
+#[inline(always)]
+pub fn lane_sum(n: usize, f: impl Fn(usize) -> f32) -> f32 {
+    let mut acc = [0f32; 8];
+    let full = n / 8 * 8;
+    for c in (0..full).step_by(8) {
+        for (l, a) in acc.iter_mut().enumerate() {
+            *a += f(c + l);
+        }
+    }
+    let mut tail = 0f32;
+    for i in full..n {
+        tail += f(i);
+    }
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
+}
+
 /// A strided matrix inside a slice: element (i, j) is `data[offset + i·rs + j·cs]`.
 #[derive(Debug, Clone, Copy)]
 pub struct Mat {

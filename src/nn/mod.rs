@@ -13,6 +13,7 @@ pub mod kernel;
 pub mod linear;
 pub mod mlp;
 pub mod norm;
+pub mod norm_op;
 #[cfg(test)]
 mod test_util;
 pub mod time_embedding;
