@@ -1,7 +1,7 @@
 //! Training-speed benchmark: optimiser steps per second of each stage, `cpu` and `paper` presets.
 //!
 //! `cargo bench --bench train` (set `RAYON_NUM_THREADS`; it defaults to 1 here; `--quick` times
-//! fewer steps). Each stage runs through the real `diar::train::train` entry point on a synthetic
+//! fewer steps; `--preset cpu|paper` and `--stage vae|diffusion|qv` time only those). Each stage runs through the real `diar::train::train` entry point on a synthetic
 //! maze2d-shaped dataset (obs 4, act 2, H = 30), so a timed step is exactly what a training run
 //! does: batch gather, forward, backward, Adam, and (Q/V) PER and Polyak updates. Step times come
 //! from the gaps between consecutive `Progress::step` events; the first steps are warm-up and
@@ -11,6 +11,9 @@
 //! pool) scales with the dataset, not with the step count, and is reported per item.
 //! The Q/V latent pool is sampled with DDIM-10 in both presets here; the paper's DDPM-(T+5) cost
 //! per state is `benches/core.rs`'s DDPM row.
+//!
+//! `cpu ms` is the process's CPU time (all threads) per step over the same window: on a shared
+//! machine it does not count the time other jobs held the cores.
 //!
 //! The last column projects each preset's full budget on maze2d-umaze (999 970 segments): the
 //! `cpu` preset's `max_steps`/`steps`, the paper's epochs × segments / batch.
@@ -31,18 +34,32 @@ fn load_average() -> String {
         .unwrap_or_else(|_| "unknown".into())
 }
 
-/// Records when each step finished.
+/// CPU time of this process, all threads (user + system), in ms: `/proc/self/stat`'s utime and
+/// stime, in USER_HZ = 100 ticks. Wall time alone misleads on a shared machine; CPU time over
+/// the timed window does not count the time other jobs held the cores.
+fn process_cpu_ms() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<f64> = rest.split_whitespace().skip(11).take(2).filter_map(|v| v.parse().ok()).collect();
+    f.iter().sum::<f64>() * 10.0
+}
+
+/// Records when each step finished (wall clock and process CPU time).
 #[derive(Default)]
 struct StepClock {
     stamps: Vec<Instant>,
+    cpu_ms: Vec<f64>,
 }
 
 impl Progress for StepClock {
     fn stage_start(&mut self, _stage: &str, _total: u64, _start: u64) {
         self.stamps.clear();
+        self.cpu_ms.clear();
     }
     fn step(&mut self, _step: u64, _metrics: &[(&str, f64)]) {
         self.stamps.push(Instant::now());
+        self.cpu_ms.push(process_cpu_ms());
     }
     fn message(&mut self, _msg: &str) {}
     fn stage_end(&mut self) {}
@@ -56,6 +73,12 @@ impl StepClock {
         gaps.sort_by(f64::total_cmp);
         let n = gaps.len();
         (gaps[n / 2], gaps[(n * 9 / 10).min(n - 1)], n)
+    }
+
+    /// Mean CPU time per step in ms over the same window as [`StepClock::step_ms`].
+    fn cpu_ms_per_step(&self, warmup: usize) -> f64 {
+        let c = &self.cpu_ms[warmup..];
+        (c[c.len() - 1] - c[0]) / (c.len() - 1) as f64
     }
 }
 
@@ -99,7 +122,13 @@ fn main() {
         // SAFETY: no other thread exists yet.
         unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
     }
-    let quick = std::env::args().any(|a| a == "--quick");
+    let args: Vec<String> = std::env::args().collect();
+    let quick = args.iter().any(|a| a == "--quick");
+    // `--preset P` / `--stage S` (repeatable) restrict the table; none means all.
+    let picked = |flag: &str, name: &str| {
+        let chosen: Vec<&String> = args.windows(2).filter(|w| w[0] == flag).map(|w| &w[1]).collect();
+        chosen.is_empty() || chosen.iter().any(|c| *c == name)
+    };
     let (warmup, timed) = if quick { (2, 8) } else { (3, 30) };
     let data = synthetic_maze(40_000);
     let out = std::env::temp_dir().join(format!("diar-train-bench-{}", std::process::id()));
@@ -110,9 +139,9 @@ fn main() {
         data.len(),
         load_average()
     );
-    println!("| preset | stage     | batch | rows/step | steps | median ms | p90 ms | steps/s | set-up            | full budget (umaze) |");
-    println!("|--------|-----------|-------|-----------|-------|-----------|--------|---------|-------------------|---------------------|");
-    for preset in ["cpu", "paper"] {
+    println!("| preset | stage     | batch | rows/step | steps | median ms | p90 ms | cpu ms | steps/s | set-up            | full budget (umaze) |");
+    println!("|--------|-----------|-------|-----------|-------|-----------|--------|--------|---------|-------------------|---------------------|");
+    for preset in ["cpu", "paper"].into_iter().filter(|p| picked("--preset", p)) {
         let full = TrainConfig::preset(preset).expect("known preset");
         let mut cfg = full.clone();
         let steps = (warmup + timed + 1) as u64;
@@ -130,13 +159,24 @@ fn main() {
         cfg.qv.sampler = SamplerConfig::Ddim { steps: 10, eta: 0.0, extra_steps: 0 };
         let _ = std::fs::remove_dir_all(&out);
 
-        for (stage, name) in [(Stages::Vae, "vae"), (Stages::Diffusion, "diffusion"), (Stages::Qv, "qv")] {
+        let stages = [(Stages::Vae, "vae"), (Stages::Diffusion, "diffusion"), (Stages::Qv, "qv")];
+        // A stage left out of the table but needed by a later one trains for two untimed steps.
+        let last = stages.iter().rposition(|(_, n)| picked("--stage", n)).map_or(0, |i| i + 1);
+        for (stage, name) in stages.into_iter().take(last) {
+            let opts = TrainOptions::new(&out).dataset_name("bench").stages(stage);
+            if !picked("--stage", name) {
+                let mut short = cfg.clone();
+                (short.vae.max_steps, short.diffusion.max_steps, short.qv.steps) = (2, 2, 2);
+                train(&short, &data, &opts, &mut StepClock::default()).expect("stage trains");
+                continue;
+            }
             let mut clock = StepClock::default();
-            train(&cfg, &data, &TrainOptions::new(&out).dataset_name("bench").stages(stage), &mut clock).expect("stage trains");
+            train(&cfg, &data, &opts, &mut clock).expect("stage trains");
             let summary: serde_json::Value =
                 serde_json::from_slice(&std::fs::read(out.join("summary.json")).expect("summary written")).expect("summary is JSON");
             let s = &summary[name];
             let (median, p90, n) = clock.step_ms(warmup);
+            let cpu = clock.cpu_ms_per_step(warmup);
             let (batch, rows, budget, setup) = match name {
                 "vae" => {
                     let b = full.vae.batch;
@@ -161,7 +201,7 @@ fn main() {
             };
             let hours = budget * median / 1e3 / 3600.0;
             println!(
-                "| {preset:<6} | {name:<9} | {batch:>5} | {rows:>9} | {n:>5} | {median:>9.1} | {p90:>6.1} | {:>7.2} | {setup:<17} | {budget:>8.0} steps {hours:>6.2} h |",
+                "| {preset:<6} | {name:<9} | {batch:>5} | {rows:>9} | {n:>5} | {median:>9.1} | {p90:>6.1} | {cpu:>6.1} | {:>7.2} | {setup:<17} | {budget:>8.0} steps {hours:>6.2} h |",
                 1e3 / median
             );
         }
