@@ -4,7 +4,8 @@
 //! each GEMM, in the same pass as the LayerNorm and the activation.
 
 use candle_core::{DType, Result, Tensor};
-use candle_nn::Linear;
+use crate::nn::Linear;
+use crate::nn::kernel::{self, Mat};
 
 /// Wᵀ of a `Linear` as (in, out) row-major, and its bias.
 #[derive(Debug, Clone)]
@@ -20,9 +21,9 @@ pub(crate) struct Dense {
 }
 
 impl Dense {
-    /// From a candle `Linear` (weight (out, in), optional bias (out,)).
+    /// From a `Linear` (weight (out, in), bias (out,)).
     pub fn from_linear(l: &Linear) -> Result<Self> {
-        Self::from_parts(l.weight(), l.bias())
+        Self::from_parts(l.weight(), Some(l.bias()))
     }
 
     /// From a weight (out, in) and an optional bias (out,).
@@ -53,36 +54,11 @@ impl Dense {
 
     /// `y = x·Wᵀ` (no bias) for `rows` rows: `x` is (rows, in), `y` is (rows, out), both
     /// row-major. Single-threaded: the fused path parallelises over rows, not inside a GEMM.
+    /// Panics on buffers too short for `rows` (the fused path sizes them itself: a bug).
     pub fn matmul(&self, x: &[f32], rows: usize, y: &mut [f32]) {
-        assert!(x.len() >= rows * self.input && y.len() >= rows * self.output, "dense buffer sizes. This is a bug.");
-        if rows == 0 {
-            return;
-        }
-        // SAFETY: the asserts above bound every access: `x` is rows × input, `wt` is
-        // input × output and `y` is rows × output, all row-major with the strides given.
-        unsafe {
-            gemm::gemm(
-                rows,
-                self.output,
-                self.input,
-                y.as_mut_ptr(),
-                1,
-                self.output as isize,
-                false,
-                x.as_ptr(),
-                1,
-                self.input as isize,
-                self.wt.as_ptr(),
-                1,
-                self.output as isize,
-                0.0,
-                1.0,
-                false,
-                false,
-                false,
-                gemm::Parallelism::None,
-            )
-        }
+        let (i, o) = (self.input, self.output);
+        kernel::matmul_into_serial(y, Mat::rows(0, rows, o, o), x, Mat::rows(0, rows, i, i), &self.wt, Mat::rows(0, i, o, o), false)
+            .expect("dense buffer sizes. This is a bug.");
     }
 
     /// `x·Wᵀ + b` for rows (a convenience for per-plan and per-step terms).

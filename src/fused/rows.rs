@@ -4,6 +4,8 @@
 
 use candle_core::{DType, Result};
 
+use crate::nn::gelu::erf_rational;
+use crate::nn::kernel::lane_sum;
 use crate::nn::{Activation, LayerNorm};
 
 /// A LayerNorm's scale and shift, (d,) each.
@@ -55,7 +57,7 @@ impl Epilogue<'_> {
     /// (rows, width) too. Runs the AVX2 + FMA build of the loop where the CPU has them.
     pub fn apply_rows(&self, out: &mut [f32], width: usize, add: RowAdd<'_>, residual: Option<&[f32]>) {
         #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+        if crate::nn::kernel::has_avx2() {
             // SAFETY: the CPU supports the features the function is compiled for.
             return unsafe { self.apply_rows_avx2(out, width, add, residual) };
         }
@@ -105,66 +107,16 @@ fn add_to(row: &mut [f32], v: &[f32]) {
     }
 }
 
-/// Sum over 8 interleaved accumulators (so the compiler can keep it in one SIMD register; a plain
-/// `iter().sum()` is a serial chain of dependent adds).
-#[inline(always)]
-fn sum_by_lanes(xs: &[f32], f: impl Fn(f32) -> f32) -> f32 {
-    let mut acc = [0f32; 8];
-    let chunks = xs.chunks_exact(8);
-    let tail: f32 = chunks.remainder().iter().map(|&x| f(x)).sum();
-    for c in chunks {
-        for (a, &x) in acc.iter_mut().zip(c) {
-            *a += f(x);
-        }
-    }
-    acc.iter().sum::<f32>() + tail
-}
-
 /// In-place LayerNorm of one row (two-pass mean and variance).
 #[inline(always)]
 fn layer_norm(row: &mut [f32], norm: &Norm) {
     let d = row.len() as f32;
-    let mean = sum_by_lanes(row, |x| x) / d;
-    let var = sum_by_lanes(row, |x| (x - mean) * (x - mean)) / d;
+    let mean = lane_sum(row.len(), |j| row[j]) / d;
+    let var = lane_sum(row.len(), |j| (row[j] - mean) * (row[j] - mean)) / d;
     let rstd = 1.0 / (var + norm.eps).sqrt();
     for ((x, &w), &b) in row.iter_mut().zip(&norm.weight).zip(&norm.bias) {
         *x = (*x - mean) * rstd * w + b;
     }
-}
-
-/// `a·b + c`, fused when `FMA` (only in the build that has the instruction).
-#[inline(always)]
-fn mul_add<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
-    if FMA { a.mul_add(b, c) } else { a * b + c }
-}
-
-/// erf(t) as the rational minimax form `t·P(t²)/Q(t²)` (P of degree 6, Q of degree 4 in t², t
-/// clamped to [−4, 4] where erf is ±1 in f32), the approximation Eigen and XLA use for f32 erf;
-/// max |error| 4.2e-7 (a test checks it against the candle path's polynomial erf). About half
-/// the multiply-adds of that degree-14 polynomial, and GELU is most of a block's epilogue.
-#[inline(always)]
-fn erf_rational<const FMA: bool>(t: f32) -> f32 {
-    const P: [f32; 7] = [
-        -2.726_142_3e-10,
-        2.770_681_4e-8,
-        -2.101_024e-6,
-        -5.692_506_4e-5,
-        -7.349_906_3e-4,
-        -2.954_6e-3,
-        -1.609_603_3e-2,
-    ];
-    const Q: [f32; 5] = [-1.456_607_2e-5, -2.133_740_6e-4, -1.682_827e-3, -7.373_329e-3, -1.426_473_9e-2];
-    let t = t.clamp(-4.0, 4.0);
-    let t2 = t * t;
-    let mut p = P[0];
-    for &c in &P[1..] {
-        p = mul_add::<FMA>(p, t2, c);
-    }
-    let mut q = Q[0];
-    for &c in &Q[1..] {
-        q = mul_add::<FMA>(q, t2, c);
-    }
-    t * p / q
 }
 
 /// GELU(x) = x·Φ(x) = ½x(1 + erf(x/√2)).
@@ -190,21 +142,6 @@ fn activate<const FMA: bool>(xs: &mut [f32], act: Activation) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nn::gelu::erf_f32;
-
-    #[test]
-    fn rational_erf_agrees_with_the_polynomial_erf_in_both_builds() {
-        // Both approximations are within 4.2e-7 of erf; together within 1e-6.
-        for i in -8000..=8000 {
-            let t = i as f32 * 1e-3;
-            let want = erf_f32(t);
-            for got in [erf_rational::<false>(t), erf_rational::<true>(t)] {
-                assert!((got - want).abs() <= 1e-6, "erf({t}): {got} vs {want}");
-            }
-        }
-        assert!((erf_rational::<false>(f32::INFINITY) - 1.0).abs() <= 1e-6);
-        assert!(erf_rational::<false>(f32::NAN).is_nan());
-    }
 
     #[test]
     fn layer_norm_by_lanes_matches_the_definition_for_any_width() {

@@ -42,6 +42,42 @@ pub fn erf_f32(t: f32) -> f32 {
     t * acc
 }
 
+/// `a·b + c`, fused when `FMA` (only in the build that has the instruction).
+#[inline(always)]
+fn mul_add<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if FMA { a.mul_add(b, c) } else { a * b + c }
+}
+
+/// erf(t) as the rational minimax form `t·P(t²)/Q(t²)` (P of degree 6, Q of degree 4 in t², t
+/// clamped to [−4, 4] where erf is ±1 in f32), the approximation Eigen and XLA use for f32 erf;
+/// max |error| 4.2e-7 (a test checks it against [`erf_f32`]), in about half the multiply-adds
+/// of that polynomial. The fused inference path (`crate::fused::rows`) uses it, with `FMA` in
+/// its AVX2+FMA build.
+#[inline(always)]
+pub(crate) fn erf_rational<const FMA: bool>(t: f32) -> f32 {
+    const P: [f32; 7] = [
+        -2.726_142_3e-10,
+        2.770_681_4e-8,
+        -2.101_024e-6,
+        -5.692_506_4e-5,
+        -7.349_906_3e-4,
+        -2.954_6e-3,
+        -1.609_603_3e-2,
+    ];
+    const Q: [f32; 5] = [-1.456_607_2e-5, -2.133_740_6e-4, -1.682_827e-3, -7.373_329e-3, -1.426_473_9e-2];
+    let t = t.clamp(-4.0, 4.0);
+    let t2 = t * t;
+    let mut p = P[0];
+    for &c in &P[1..] {
+        p = mul_add::<FMA>(p, t2, c);
+    }
+    let mut q = Q[0];
+    for &c in &Q[1..] {
+        q = mul_add::<FMA>(q, t2, c);
+    }
+    t * p / q
+}
+
 #[inline(always)]
 fn phi_cdf(x: f32) -> f32 {
     0.5 * (1.0 + erf_f32(x * FRAC_1_SQRT_2))
@@ -107,5 +143,24 @@ pub fn gelu_erf(x: &Tensor) -> Result<Tensor> {
         x.contiguous()?.apply_op1(GeluErfFast)
     } else {
         x.gelu_erf()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rational_erf_agrees_with_the_polynomial_erf_in_both_builds() {
+        // Both approximations are within 4.2e-7 of erf; together within 1e-6.
+        for i in -8000..=8000 {
+            let t = i as f32 * 1e-3;
+            let want = erf_f32(t);
+            for got in [erf_rational::<false>(t), erf_rational::<true>(t)] {
+                assert!((got - want).abs() <= 1e-6, "erf({t}): {got} vs {want}");
+            }
+        }
+        assert!((erf_rational::<false>(f32::INFINITY) - 1.0).abs() <= 1e-6);
+        assert!(erf_rational::<false>(f32::NAN).is_nan());
     }
 }

@@ -1,5 +1,5 @@
 //! Helpers shared by the hand-written CPU kernels of the fused ops ([`super::gru`],
-//! [`super::norm`]): contiguous f32 views of candle storage and a bounds-checked matrix product
+//! [`super::norm_op`], [`crate::fused`]): contiguous f32 views of candle storage and a bounds-checked matrix product
 //! on strided slices (the `gemm` crate candle's own CPU matmul uses).
 
 use candle_core::{CpuStorage, Layout, Result};
@@ -114,6 +114,19 @@ impl Mat {
 /// matmul uses (`RAYON_NUM_THREADS`). `dst` must not overlap `a` or `b` (they are distinct
 /// slices). Errors if a matrix reaches past its slice or the shapes disagree.
 pub fn matmul_into(dst: &mut [f32], d: Mat, a: &[f32], am: Mat, b: &[f32], bm: Mat, accumulate: bool) -> Result<()> {
+    let threads = candle_core::utils::get_num_threads();
+    let parallelism = if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
+    matmul(dst, d, a, am, b, bm, accumulate, parallelism)
+}
+
+/// [`matmul_into`] on the calling thread only: for callers that already split their work over
+/// the rayon pool (the fused inference path parallelises over rows, not inside a product).
+pub fn matmul_into_serial(dst: &mut [f32], d: Mat, a: &[f32], am: Mat, b: &[f32], bm: Mat, accumulate: bool) -> Result<()> {
+    matmul(dst, d, a, am, b, bm, accumulate, gemm::Parallelism::None)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn matmul(dst: &mut [f32], d: Mat, a: &[f32], am: Mat, b: &[f32], bm: Mat, accumulate: bool, parallelism: gemm::Parallelism) -> Result<()> {
     if am.rows != d.rows || bm.cols != d.cols || am.cols != bm.rows {
         candle_core::bail!(
             "matmul of {}x{} by {}x{} into {}x{}. This is a bug.",
@@ -136,8 +149,6 @@ pub fn matmul_into(dst: &mut [f32], d: Mat, a: &[f32], am: Mat, b: &[f32], bm: M
         }
         return Ok(());
     }
-    let threads = candle_core::utils::get_num_threads();
-    let parallelism = if threads > 1 { gemm::Parallelism::Rayon(threads) } else { gemm::Parallelism::None };
     // SAFETY: every element the product reads or writes lies inside its slice (checked above),
     // `dst` is a unique borrow distinct from `a` and `b`, and all strides fit in isize (they
     // index slices).
