@@ -139,8 +139,15 @@ pub(super) async fn unary(client: DiarClient, run: Arc<Run>, task: u64, tasks: u
 pub(super) async fn stream(client: DiarClient, run: Arc<Run>, task: u64, tasks: u64) -> Tally {
     let mut w = Task::start(run, task, tasks).await;
     'episodes: while w.run.running() {
+        // The server starts a streamed episode with its first step, so the call for that step is
+        // taken before the stream opens: a run that ends in between must not count an episode
+        // the server never saw.
+        if !w.next_call().await {
+            break;
+        }
         let Some((mut s, abandon)) = w.open(client.stream(w.start_request(), None)).await else { continue };
-        while s.step() < w.run.cfg.steps_per_episode && w.next_call().await {
+        let mut first_call = true;
+        while s.step() < w.run.cfg.steps_per_episode && (std::mem::take(&mut first_call) || w.next_call().await) {
             let obs = w.observation();
             let at = Instant::now();
             match s.act(&obs).await {
