@@ -251,9 +251,9 @@ impl EpisodeStore {
             closed: AtomicBool::new(false),
         });
         map.insert(id, Arc::clone(&entry));
-        let active = map.len();
+        self.metrics.episodes_active(map.len());
         drop(map);
-        self.metrics.episode_started(active);
+        self.metrics.episode_started();
         Ok(entry)
     }
 
@@ -274,13 +274,15 @@ impl EpisodeStore {
     pub fn remove(&self, id: &str, reason: &'static str) -> Option<Arc<EpisodeEntry>> {
         let mut map = lock(&self.map);
         let entry = map.remove(id)?;
-        let active = map.len();
+        self.metrics.episodes_active(map.len());
         drop(map);
-        self.close(&entry, reason, active);
+        self.close(&entry, reason);
         Some(entry)
     }
 
-    fn close(&self, entry: &EpisodeEntry, reason: &'static str, active: usize) {
+    /// Marks a removed episode ended: its tombstone, the ended counter. (The caller sets the
+    /// active gauge while it still holds the table's lock.)
+    fn close(&self, entry: &EpisodeEntry, reason: &'static str) {
         entry.closed.store(true, Ordering::Release);
         let mut t = lock(&self.tombstones);
         if t.0.len() == TOMBSTONES
@@ -291,7 +293,7 @@ impl EpisodeStore {
         t.0.push_back(entry.id.clone());
         t.1.insert(entry.id.clone(), tombstone_word(reason));
         drop(t);
-        self.metrics.episode_ended(reason, active);
+        self.metrics.episode_ended(reason);
         tracing::debug!(episode = %entry.id, reason, "episode ended");
     }
 
@@ -314,19 +316,24 @@ impl EpisodeStore {
                 removed.push(e);
             }
         }
-        let active = map.len();
+        if !removed.is_empty() {
+            self.metrics.episodes_active(map.len());
+        }
         drop(map);
         for e in &removed {
-            self.close(e, "expired", active);
+            self.close(e, "expired");
         }
         removed.len()
     }
 
     /// Ends every episode (at shutdown).
     pub fn clear(&self, reason: &'static str) {
-        let drained: Vec<Arc<EpisodeEntry>> = lock(&self.map).drain().map(|(_, e)| e).collect();
+        let mut map = lock(&self.map);
+        let drained: Vec<Arc<EpisodeEntry>> = map.drain().map(|(_, e)| e).collect();
+        self.metrics.episodes_active(0);
+        drop(map);
         for e in drained {
-            self.close(&e, reason, 0);
+            self.close(&e, reason);
         }
     }
 }
@@ -384,6 +391,51 @@ mod tests {
         };
         entry.record(&mut core, obs, &out);
         out
+    }
+
+    /// The `diar_episodes_active` sample in the exposition text.
+    fn active_gauge(metrics: &Metrics) -> f64 {
+        let text = metrics.render();
+        let line = text.lines().find(|l| l.starts_with("diar_episodes_active ")).expect("the gauge is exposed");
+        line["diar_episodes_active ".len()..].trim().parse().unwrap()
+    }
+
+    #[test]
+    fn the_active_gauge_ends_at_the_table_size_under_concurrent_starts_ends_and_reaps() {
+        // Regression: the gauge was *set* to the table size read under the lock, after the lock
+        // was released; a start racing an end or a reap could so leave it at a stale value (1
+        // with an empty table) until the next change, and the fault test that waits for 0 after
+        // its load (grpc::faults::abandoned_episodes_under_load_are_reaped) timed out.
+        let (_, entry) = store();
+        let model = Arc::clone(&entry.model);
+        let options = model.planner.defaults().clone();
+        for round in 0..20 {
+            let metrics = Metrics::new().unwrap();
+            let store = EpisodeStore::new(10_000, Duration::from_millis(1), metrics.clone());
+            std::thread::scope(|s| {
+                for t in 0..4u64 {
+                    let (store, model, options) = (&store, &model, &options);
+                    s.spawn(move || {
+                        for i in 0..200u64 {
+                            let e = store.start(Arc::clone(model), options.clone(), t << 32 | i).unwrap();
+                            match i % 3 {
+                                0 => drop(store.remove(&e.id, "ended")),
+                                1 => drop(store.reap()),
+                                _ => {}
+                            }
+                        }
+                    });
+                }
+                s.spawn(|| {
+                    for _ in 0..400 {
+                        store.reap();
+                        std::thread::yield_now();
+                    }
+                });
+            });
+            // Quiescent now: the gauge must say what the table holds.
+            assert_eq!(active_gauge(&metrics), store.len() as f64, "round {round}: the gauge follows the table");
+        }
     }
 
     #[test]

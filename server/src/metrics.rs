@@ -230,15 +230,19 @@ impl Metrics {
         self.inner.queue_duration.record(waited.as_secs_f64());
     }
 
-    /// An episode started; `active` live now.
-    pub fn episode_started(&self, active: usize) {
+    /// An episode started.
+    pub fn episode_started(&self) {
         self.inner.episodes_started.increment(1);
-        self.inner.episodes_active.set(active as f64);
     }
 
-    /// An episode ended for `reason`; `active` live now.
-    pub fn episode_ended(&self, reason: &'static str, active: usize) {
+    /// An episode ended for `reason`.
+    pub fn episode_ended(&self, reason: &'static str) {
         self.counter(EPISODES_ENDED, vec![Label::new("reason", reason)]).increment(1);
+    }
+
+    /// `active` episodes are live. Set while the episode table is locked, so that concurrent
+    /// changes set it in the order they happened and the last one leaves the true size.
+    pub fn episodes_active(&self, active: usize) {
         self.inner.episodes_active.set(active as f64);
     }
 
