@@ -113,6 +113,30 @@ fn the_scheduled_replan_predicts_every_start_and_horizon_replan() {
 }
 
 #[test]
+fn the_revaluation_forecast_names_exactly_the_steps_that_revaluate() {
+    // A scheduler that evaluates V(s_now) itself (Toy: V(s) = s₀) learns from
+    // Episode::revaluation_due which unscheduled steps will re-plan, before deciding them.
+    let p = toy_planner(0.0);
+    for mode in [Mode::Diar, Mode::NoRevaluation, Mode::Ldcq] {
+        let mut opts = options(mode);
+        opts.revaluation.min_steps_between = 1;
+        let mut ep = p.start_episode(opts, 5).unwrap();
+        assert!(!ep.revaluation_due(Some(1e9)), "no plan yet: the re-plan is scheduled, not a revaluation");
+        let mut seen = 0;
+        for t in 0..6 * H {
+            // Alternately far above and below any predicted future.
+            let s0 = if t % 3 == 2 { 50.0 } else { -50.0 };
+            let forecast = ep.revaluation_due(Some(s0));
+            let d = ep.act(&[s0, 0.0]).unwrap();
+            assert_eq!(forecast, d.replanned == Some(ReplanReason::Revaluation), "{mode:?} step {t}");
+            seen += usize::from(forecast);
+        }
+        assert_eq!(seen > 0, mode == Mode::Diar, "{mode:?}: only diar revaluates");
+        assert!(!ep.revaluation_due(None), "no V, no revaluation");
+    }
+}
+
+#[test]
 fn no_replan_before_the_horizon_while_value_rises_along_the_plan() {
     let p = toy_planner(0.0);
     let mut ep = p.start_episode(options(Mode::Diar), 1).unwrap();

@@ -119,6 +119,20 @@ impl<M: PolicyNetworks> Episode<M> {
         }
     }
 
+    /// Whether Adaptive Revaluation re-plans the next step when V(s_now) is `v_now`: the test the
+    /// step applies when no re-plan is scheduled ([`Episode::scheduled_replan`] is `None`). False
+    /// when a re-plan is scheduled anyway, or the mode does not revaluate. A scheduler that
+    /// evaluates V(s_now) itself can so tell which steps will plan before deciding them.
+    pub fn revaluation_due(&self, v_now: Option<f32>) -> bool {
+        match &self.plan {
+            Some(p) if self.scheduled_replan().is_none() => {
+                let o = &self.options;
+                o.revaluation.replans(o.mode, p.executed, v_now, p.core.v_future)
+            }
+            _ => false,
+        }
+    }
+
     /// Latent rows one plan of this episode samples (its `num_samples`): the unit a scheduler
     /// budgets re-plans in. A revaluation may re-sample up to `revaluation.max_resamples` more.
     pub fn plan_cost_rows(&self) -> usize {
