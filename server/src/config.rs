@@ -110,19 +110,30 @@ pub struct Config {
     #[arg(long, env = "DIAR_MAX_QUEUE", default_value_t = 1024)]
     pub max_queue: usize,
 
-    /// Inference worker threads.
-    #[arg(long, env = "DIAR_WORKERS", default_value_t = 1)]
+    /// Inference worker threads. Each takes queued steps and runs its own passes, so while one
+    /// worker re-plans (tens of ms) another decides the steps that only execute their plan
+    /// (well under a millisecond) instead of queueing them behind it. Default: the machine's
+    /// cores (`std::thread::available_parallelism`).
+    #[arg(long, env = "DIAR_WORKERS", default_value_t = machine_cores())]
     pub workers: usize,
+
+    /// Most workers re-planning (or running a stateless Plan) at once. Default: `--workers` − 1
+    /// (at least 1), so that one worker is always free for the steps that only execute their
+    /// plan; with `--compute-threads` at the core count a single re-plan already uses every core.
+    #[arg(long, env = "DIAR_REPLAN_WORKERS", value_name = "N")]
+    pub replan_workers: Option<usize>,
 
     /// Compute device for every bundle: `cpu`, `cuda` (GPU 0) or `cuda:N`. Opened once at
     /// startup; CUDA needs a build with `--features cuda`.
     #[arg(long, env = "DIAR_DEVICE", default_value = "cpu", value_parser = parse_device)]
     pub device: DeviceChoice,
 
-    /// Threads per tensor operation (RAYON_NUM_THREADS, when that is unset). Applied by the
-    /// binary before any thread starts.
-    #[arg(long, env = "DIAR_COMPUTE_THREADS", default_value_t = 1)]
-    pub compute_threads: usize,
+    /// Threads one forward pass splits its work over (the rayon pool all workers share, so a
+    /// lone re-plan uses every core). The binary sets RAYON_NUM_THREADS to it before any thread
+    /// starts. Default: RAYON_NUM_THREADS when that is set, else the machine's cores
+    /// (`std::thread::available_parallelism`).
+    #[arg(long, env = "DIAR_COMPUTE_THREADS", value_name = "N")]
+    pub compute_threads: Option<usize>,
 
     /// Most requests in one ActBatch call.
     #[arg(long, env = "DIAR_MAX_ACT_BATCH", default_value_t = 256)]
@@ -230,12 +241,16 @@ impl Config {
             ("max_plan_rows", self.max_plan_rows),
             ("max_queue", self.max_queue),
             ("workers", self.workers),
-            ("compute_threads", self.compute_threads),
+            ("compute_threads", self.compute_threads.unwrap_or(1)),
+            ("replan_workers", self.replan_workers.unwrap_or(1)),
             ("max_act_batch", self.max_act_batch),
         ] {
             if v == 0 {
                 bail!("{name} must be at least 1");
             }
+        }
+        if self.replan_workers.is_some_and(|r| r > self.workers) {
+            bail!("replan_workers ({}) must not exceed workers ({})", self.replan_workers.unwrap_or(0), self.workers);
         }
         if self.episode_ttl.is_zero() {
             bail!("episode_ttl must be positive");
@@ -267,10 +282,30 @@ impl Config {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join("models")
     }
 
+    /// The compute threads to run with: `--compute-threads` when given, else `rayon_num_threads`
+    /// (the RAYON_NUM_THREADS variable) when it holds a positive number, else the machine's cores.
+    pub fn effective_compute_threads(&self, rayon_num_threads: Option<&str>) -> usize {
+        self.compute_threads
+            .or_else(|| rayon_num_threads.and_then(|v| v.trim().parse().ok()).filter(|&n: &usize| n > 0))
+            .unwrap_or_else(machine_cores)
+    }
+
+    /// The workers that may re-plan at once: `--replan-workers`, else all but one worker (at
+    /// least one).
+    pub fn effective_replan_workers(&self) -> usize {
+        self.replan_workers.unwrap_or(self.workers.saturating_sub(1)).max(1)
+    }
+
     /// The token AdminService requires, if any.
     pub fn effective_admin_token(&self) -> Option<&Secret> {
         self.admin_token.as_ref().or(self.auth_token.as_ref())
     }
+}
+
+/// The cores this process may use (`std::thread::available_parallelism`: CPU affinity and cgroup
+/// quotas count), 1 when that cannot be told. The default of `--workers` and `--compute-threads`.
+pub fn machine_cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
 /// Reads a TOML file into `(arg id, value as text)` pairs.
@@ -343,10 +378,41 @@ mod tests {
         assert_eq!(c.addr.to_string(), "127.0.0.1:50051");
         assert_eq!(c.metrics_addr.to_string(), "127.0.0.1:9464");
         assert_eq!(c.episode_ttl, Duration::from_secs(600));
-        assert_eq!((c.max_batch, c.max_episodes, c.workers), (64, 1024, 1));
+        assert_eq!((c.max_batch, c.max_episodes), (64, 1024));
+        assert_eq!(c.workers, machine_cores(), "one worker per core");
+        assert_eq!(c.compute_threads, None, "resolved at startup");
+        assert_eq!(c.effective_replan_workers(), (machine_cores() - 1).max(1), "one worker kept for plain steps");
+        assert!(c.max_queue_delay.is_zero());
         assert!(c.addr.ip().is_loopback() && c.metrics_addr.ip().is_loopback());
         assert!(c.auth_token.is_none());
         assert_eq!(c.device, DeviceChoice::Cpu);
+    }
+
+    #[test]
+    fn compute_threads_follow_the_flag_then_rayon_then_the_machine() {
+        let cores = machine_cores();
+        assert!(cores >= 1);
+        let c = Config::default();
+        assert_eq!(c.effective_compute_threads(None), cores);
+        assert_eq!(c.effective_compute_threads(Some("3")), 3, "RAYON_NUM_THREADS when set");
+        assert_eq!(c.effective_compute_threads(Some("0")), cores, "0 or junk: the machine's cores");
+        assert_eq!(c.effective_compute_threads(Some("many")), cores);
+        let c = parse(None, &["--compute-threads", "5", "--workers", "3"]).unwrap();
+        assert_eq!(c.effective_compute_threads(Some("3")), 5, "the flag beats RAYON_NUM_THREADS");
+        assert_eq!(c.workers, 3);
+        assert_eq!(parse(Some("compute_threads = 4\n"), &[]).unwrap().effective_compute_threads(None), 4);
+        for bad in [["--workers", "0"], ["--compute-threads", "0"]] {
+            let err = parse(None, &bad).unwrap_err().to_string();
+            assert!(err.contains("must be at least 1"), "{err}");
+        }
+        let lanes = |args: &[&str]| parse(None, args).unwrap().effective_replan_workers();
+        assert_eq!(lanes(&["--workers", "1"]), 1);
+        assert_eq!(lanes(&["--workers", "4"]), 3);
+        assert_eq!(lanes(&["--workers", "4", "--replan-workers", "4"]), 4);
+        let err = parse(None, &["--workers", "2", "--replan-workers", "3"]).unwrap_err().to_string();
+        assert!(err.contains("must not exceed workers"), "{err}");
+        let err = parse(None, &["--replan-workers", "0"]).unwrap_err().to_string();
+        assert!(err.contains("replan_workers must be at least 1"), "{err}");
     }
 
     #[test]

@@ -96,6 +96,7 @@ pub async fn serve_with_listeners(
             max_queue_delay: cfg.max_queue_delay,
             max_queue: cfg.max_queue,
             max_plan_rows: cfg.max_plan_rows,
+            replan_workers: cfg.effective_replan_workers(),
         },
         metrics.clone(),
     )

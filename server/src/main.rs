@@ -6,11 +6,11 @@ use tracing_subscriber::EnvFilter;
 
 fn main() -> anyhow::Result<()> {
     let cfg = Config::load()?;
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        // SAFETY: no other thread exists yet (the runtime starts below).
-        unsafe { std::env::set_var("RAYON_NUM_THREADS", cfg.compute_threads.to_string()) };
-    }
+    let compute_threads = cfg.effective_compute_threads(std::env::var("RAYON_NUM_THREADS").ok().as_deref());
+    // SAFETY: no other thread exists yet (the runtime starts below).
+    unsafe { std::env::set_var("RAYON_NUM_THREADS", compute_threads.to_string()) };
     init_tracing(&cfg)?;
+    tracing::info!(workers = cfg.workers, replan_workers = cfg.effective_replan_workers(), compute_threads, cores = diar_server::config::machine_cores(), "inference threads");
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .thread_name("diar-rt")

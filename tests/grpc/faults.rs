@@ -333,3 +333,43 @@ async fn a_multi_pass_call_finishes_while_another_worker_idles() {
         assert!(r.responses.iter().all(|a| a.replanned));
     }
 }
+
+/// With two workers and one re-plan lane (the default for two workers), a step that only
+/// executes its plan is decided while each worker holds a slow re-plan: one worker re-plans, the
+/// other waits for the lane and meanwhile decides the cheap step. With two lanes both workers
+/// would be inside a re-plan and the cheap step would wait for one of them.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_plain_step_does_not_wait_behind_the_replans_of_both_workers() {
+    let server = TestServer::start(|c| {
+        c.workers = 2;
+        c.replan_workers = None;
+    })
+    .await;
+    let mut c = server.policy().await;
+    // A light episode past its first (re-planning) step: its next step executes the plan.
+    let light = start_episode(&mut c, 1, plain_options()).await;
+    assert!(act(&mut c, &light, &OBS).await.unwrap().replanned);
+    let mut slow = Vec::new();
+    for seed in [2, 3] {
+        let id = start_episode(&mut c, seed, heavy_options()).await;
+        slow.extend(spawn_acts(&c, &[id]));
+        // The second re-plan reaches the queue after a worker took the first: one each.
+        tokio::time::sleep(Duration::from_millis(30)).await;
+    }
+    let started = Instant::now();
+    let plain = act(&mut c, &light, &OBS).await.unwrap();
+    let took = started.elapsed();
+    let unfinished = slow.iter().filter(|h| !h.is_finished()).count();
+    assert!(!plain.replanned);
+    let mut heavy_us = Vec::new();
+    for h in slow {
+        let r = h.await.unwrap().unwrap();
+        assert!(r.replanned);
+        heavy_us.push(r.server_time_us);
+    }
+    assert!(
+        unfinished == 2,
+        "the plain step ({took:?}, server {} µs) waited for a re-plan (server µs {heavy_us:?})",
+        plain.server_time_us
+    );
+}

@@ -9,7 +9,7 @@
 use std::sync::{Arc, MutexGuard};
 use std::time::{Duration, Instant};
 
-use diar::planner::{Episode, Planner};
+use diar::planner::{Episode, Planner, PolicyNetworks};
 use tracing::Span;
 
 use super::queue::{ActItem, PlanJob, PlanOutcome};
@@ -97,6 +97,35 @@ pub(super) fn decide(steps: &[StepRef<'_>], metrics: &Metrics) -> Vec<Result<Ste
         }
     }
     results.into_iter().map(|r| r.expect("every step admitted or decided. This is a bug.")).collect()
+}
+
+/// V(s_now) of each observation, in one forward pass of `planner`'s value network: what a step
+/// computes first, evaluated ahead so the scheduler can tell which steps Adaptive Revaluation will
+/// make re-plan. `None` for an observation the planner would refuse, and for all of them when the
+/// pass fails (the step itself then reports the error).
+pub(super) fn values_now(planner: &Planner, observations: &[&[f32]]) -> Vec<Option<f32>> {
+    let states: Vec<Option<Vec<f32>>> =
+        observations.iter().map(|o| planner.normalizer().observation(o).ok()).collect();
+    let rows: Vec<&[f32]> = states.iter().flatten().map(Vec::as_slice).collect();
+    let mut out = vec![None; observations.len()];
+    if rows.is_empty() {
+        return out;
+    }
+    let dim = planner.networks().obs_dim();
+    let flat: Vec<f32> = rows.iter().flat_map(|r| r.iter().copied()).collect();
+    let values = candle_core::Tensor::from_vec(flat, (rows.len(), dim), planner.device())
+        .map_err(diar::Error::from)
+        .and_then(|t| planner.networks().value(&t))
+        .and_then(|v| Ok(v.to_vec1::<f32>()?));
+    if let Ok(values) = values {
+        let mut values = values.into_iter();
+        for (o, s) in out.iter_mut().zip(&states) {
+            if s.is_some() {
+                *o = values.next();
+            }
+        }
+    }
+    out
 }
 
 /// Runs one stateless plan and answers it (not when its caller has gone; DEADLINE_EXCEEDED when

@@ -5,8 +5,11 @@
 //! - `queue` owns admission: bounded depth in steps (RESOURCE_EXHAUSTED beyond `max_queue`),
 //!   refusal after shutdown, and handing queued jobs to a worker (an idle one waits up to
 //!   `max_queue_delay` for batch-mates, at most `max_batch` steps);
-//! - `scheduler` owns batch formation: per pass, plain steps before the steps the planner
-//!   schedules to re-plan, re-plans within `max_plan_rows`, then one stateless plan;
+//! - `scheduler` owns batch formation: per pass, the steps that only execute their plan before
+//!   those that re-plan (scheduled, or foreseen from V(s_now) for Adaptive Revaluation), re-plans
+//!   within `max_plan_rows`, then one stateless plan;
+//! - `lanes` bounds the workers re-planning at once (`replan_workers`), so that with fewer lanes
+//!   than workers one is always free for the cheap steps;
 //! - `backend` runs one formed batch: episodes locked in address order, each step admitted by
 //!   its episode (replays, refusals), the rest decided in one forward pass;
 //! - this module owns the threads: the [`WorkerPool`] handlers call, one loop per worker, panic
@@ -17,6 +20,7 @@
 //! an episode another worker holds.
 
 mod backend;
+mod lanes;
 mod queue;
 mod scheduler;
 
@@ -35,6 +39,7 @@ use crate::episodes::{StepOutcome, lock};
 use crate::metrics::Metrics;
 use crate::registry::LoadedModel;
 use crate::status::ServeError;
+use lanes::Lanes;
 use queue::{ActJob, Job, PlanJob, Queue};
 use scheduler::{Limits, Scheduler};
 
@@ -51,6 +56,8 @@ pub struct WorkerConfig {
     pub max_queue: usize,
     /// Latent rows (sum of `num_samples`) per pass of scheduled re-plans.
     pub max_plan_rows: usize,
+    /// Most workers running re-plans (and stateless plans) at once.
+    pub replan_workers: usize,
 }
 
 /// The worker threads and their queue.
@@ -65,13 +72,14 @@ impl WorkerPool {
     pub fn start(cfg: WorkerConfig, metrics: Metrics) -> std::io::Result<Self> {
         let queue = Arc::new(Queue::new(cfg.max_queue, cfg.max_batch, cfg.max_queue_delay, metrics.clone()));
         let limits = Limits { max_batch: cfg.max_batch, max_plan_rows: cfg.max_plan_rows };
+        let lanes = Arc::new(Lanes::new(cfg.replan_workers));
         let mut handles = Vec::with_capacity(cfg.workers);
         for i in 0..cfg.workers {
-            let (queue, metrics) = (Arc::clone(&queue), metrics.clone());
+            let (queue, lanes, metrics) = (Arc::clone(&queue), Arc::clone(&lanes), metrics.clone());
             handles.push(
                 std::thread::Builder::new()
                     .name(format!("diar-worker-{i}"))
-                    .spawn(move || run(&queue, &metrics, limits))?,
+                    .spawn(move || run(&queue, &lanes, i, &metrics, limits))?,
             );
         }
         Ok(Self { queue, handles: Mutex::new(handles) })
@@ -123,8 +131,8 @@ fn stopped() -> ServeError {
 }
 
 /// One worker: take from the queue, run a pass, until the queue is closed and nothing is held.
-fn run(queue: &Queue, metrics: &Metrics, limits: Limits) {
-    let mut scheduler = Scheduler::new(queue, metrics, limits);
+fn run(queue: &Queue, lanes: &Lanes, worker: usize, metrics: &Metrics, limits: Limits) {
+    let mut scheduler = Scheduler::new(queue, lanes, worker, metrics, limits);
     let mut stalled = false;
     loop {
         // Block for work when idle (gathering batch-mates), else take whatever arrived since the

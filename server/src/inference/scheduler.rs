@@ -3,29 +3,36 @@
 //! Each pass
 //! 1. fails the undecided steps of calls whose caller has gone or whose deadline has passed
 //!    (those are never decided, so their episodes are untouched);
-//! 2. decides every pending step the planner does not schedule to re-plan, in one forward pass
-//!    per planner (model version), chunked to `max_batch`, and answers those calls at once;
-//! 3. decides the steps scheduled to re-plan ([`Episode::scheduled_replan`]: no plan yet, or the
-//!    plan's H actions spent) in arrival order, up to `max_plan_rows` sampled latents
-//!    ([`Episode::plan_cost_rows`] each, at least one step);
-//! 4. runs one stateless plan.
+//! 2. decides every pending step that only executes its plan, in one forward pass per planner
+//!    (model version), chunked to `max_batch`, and answers those calls at once;
+//! 3. decides the steps that re-plan, in arrival order, up to `max_plan_rows` sampled latents
+//!    ([`Episode::plan_cost_rows`] each, at least one step), and runs one stateless plan: both
+//!    only while this worker holds a re-plan [lane](super::lanes) (else they wait for a later
+//!    pass, and the worker goes on deciding the cheap steps that arrive).
 //!
-//! So a step that only executes its current plan (well under a millisecond) waits behind at most
-//! one re-plan pass, and re-plans are still batched. Revaluation re-plans cannot be known before
-//! V is evaluated, so they run with the plain steps. Only the earliest pending step of an episode
-//! is eligible in a pass, which keeps each episode's steps in arrival order; an episode another
+//! Which steps re-plan: those the planner schedules ([`Episode::scheduled_replan`]: no plan yet,
+//! or the plan's H actions spent), and those Adaptive Revaluation will make re-plan, told apart by
+//! evaluating V(s_now) of the other steps of revaluating episodes in one small pass
+//! ([`Episode::revaluation_due`]; skipped when the step is alone in the pass). So a step that only
+//! executes its current plan (well under a millisecond) never shares a forward pass with a
+//! re-plan and waits behind at most one re-plan pass of its own worker (none when another worker
+//! is free, which fewer lanes than workers guarantee), and re-plans are still batched. Only the earliest pending step of an episode is
+//! eligible in a pass, which keeps each episode's steps in arrival order; an episode another
 //! worker is deciding waits for the next pass.
 //!
 //! [`Episode::scheduled_replan`]: diar::planner::Episode::scheduled_replan
+//! [`Episode::revaluation_due`]: diar::planner::Episode::revaluation_due
 //! [`Episode::plan_cost_rows`]: diar::planner::Episode::plan_cost_rows
 
 use std::collections::{HashSet, VecDeque};
 use std::sync::{Arc, TryLockError};
 use std::time::Instant;
 
+use diar::planner::Mode;
 use tracing::Span;
 
 use super::backend::{self, StepRef};
+use super::lanes::Lanes;
 use super::queue::{ActItem, ActReply, Job, PlanJob, Queue, Queued};
 use crate::episodes::StepOutcome;
 use crate::metrics::Metrics;
@@ -49,6 +56,9 @@ struct LiveAct {
     reply: Option<ActReply>,
     enqueued: Instant,
     results: Vec<Option<Result<StepOutcome, ServeError>>>,
+    /// Per item, the revaluation forecast once made ([`Scheduler::eligible`]): a step waiting
+    /// for a re-plan lane is not forecast again at every pass.
+    foreseen: Vec<Option<bool>>,
 }
 
 impl LiveAct {
@@ -73,14 +83,17 @@ pub(super) struct Scheduler<'a> {
     acts: Vec<LiveAct>,
     plans: VecDeque<(PlanJob, Instant)>,
     queue: &'a Queue,
+    lanes: &'a Lanes,
+    /// This worker's index (its place in the line for a lane).
+    worker: usize,
     metrics: &'a Metrics,
     limits: Limits,
 }
 
 impl<'a> Scheduler<'a> {
-    /// A scheduler holding nothing.
-    pub(super) fn new(queue: &'a Queue, metrics: &'a Metrics, limits: Limits) -> Self {
-        Self { acts: Vec::new(), plans: VecDeque::new(), queue, metrics, limits }
+    /// A scheduler of worker `worker` holding nothing.
+    pub(super) fn new(queue: &'a Queue, lanes: &'a Lanes, worker: usize, metrics: &'a Metrics, limits: Limits) -> Self {
+        Self { acts: Vec::new(), plans: VecDeque::new(), queue, lanes, worker, metrics, limits }
     }
 
     /// Undecided steps and plans held.
@@ -94,6 +107,7 @@ impl<'a> Scheduler<'a> {
             match q.job {
                 Job::Act(job) => {
                     let results = (0..job.items.len()).map(|_| None).collect();
+                    let foreseen = vec![None; job.items.len()];
                     self.acts.push(LiveAct {
                         items: job.items,
                         arrived: job.arrived,
@@ -102,6 +116,7 @@ impl<'a> Scheduler<'a> {
                         reply: Some(job.reply),
                         enqueued: q.enqueued,
                         results,
+                        foreseen,
                     });
                 }
                 Job::Plan(job) => self.plans.push_back((job, q.enqueued)),
@@ -113,23 +128,28 @@ impl<'a> Scheduler<'a> {
     pub(super) fn pass(&mut self) -> bool {
         self.settle();
         let (plain, replan) = self.eligible();
-        let progressed = !plain.is_empty() || !replan.is_empty() || !self.plans.is_empty();
+        let mut progressed = !plain.is_empty();
         if !plain.is_empty() {
             self.decide(&plain);
             self.answer_finished();
         }
-        if !replan.is_empty() {
-            let take = within_row_budget(replan, self.limits.max_plan_rows);
-            self.decide(&take);
-            self.answer_finished();
-        }
-        if let Some((job, enqueued)) = self.plans.pop_front() {
-            let waited = enqueued.elapsed();
-            self.metrics.queue_wait(waited);
-            // Out of the queue before the answer goes out, so that a client that has its answer
-            // never reads a queue depth still counting it.
-            self.queue.release(1);
-            backend::plan(job, waited);
+        if replan.is_empty() && self.plans.is_empty() {
+            self.lanes.leave(self.worker);
+        } else if let Some(_lane) = self.lanes.try_take(self.worker) {
+            progressed = true;
+            if !replan.is_empty() {
+                let take = within_row_budget(replan, self.limits.max_plan_rows);
+                self.decide(&take);
+                self.answer_finished();
+            }
+            if let Some((job, enqueued)) = self.plans.pop_front() {
+                let waited = enqueued.elapsed();
+                self.metrics.queue_wait(waited);
+                // Out of the queue before the answer goes out, so that a client that has its
+                // answer never reads a queue depth still counting it.
+                self.queue.release(1);
+                backend::plan(job, waited);
+            }
         }
         self.settle();
         progressed
@@ -137,6 +157,7 @@ impl<'a> Scheduler<'a> {
 
     /// Fails everything held (after a panic): the reply senders drop.
     pub(super) fn fail_all(&mut self) {
+        self.lanes.leave(self.worker);
         let rows: usize = self.acts.iter().map(|a| a.items.len()).sum::<usize>() + self.plans.len();
         self.acts.clear();
         self.plans.clear();
@@ -178,12 +199,19 @@ impl<'a> Scheduler<'a> {
         }
     }
 
-    /// The first undecided step of each episode, split into those the planner does not schedule
-    /// to re-plan and those it does, with the latter's latent-row cost. A step that will be
-    /// replayed or refused computes nothing and goes with the plain steps.
-    fn eligible(&self) -> (Vec<Slot>, Vec<(Slot, usize)>) {
+    /// The first undecided step of each episode, split into those that only execute their plan
+    /// and those that re-plan, with the latter's latent-row cost. Re-plans the planner schedules
+    /// ([`Episode::scheduled_replan`]) are known at once; for the other steps of episodes that
+    /// revaluate, V(s_now) is evaluated here in one small pass per planner and
+    /// [`Episode::revaluation_due`] says which will re-plan (a forecast for the order of the
+    /// passes only: the step itself decides). A step that will be replayed or refused computes
+    /// nothing and goes with the plain steps.
+    ///
+    /// [`Episode::scheduled_replan`]: diar::planner::Episode::scheduled_replan
+    /// [`Episode::revaluation_due`]: diar::planner::Episode::revaluation_due
+    fn eligible(&mut self) -> (Vec<Slot>, Vec<(Slot, usize)>) {
         let mut seen = HashSet::new();
-        let (mut plain, mut replan) = (Vec::new(), Vec::new());
+        let (mut plain, mut replan, mut unsure) = (Vec::new(), Vec::new(), Vec::new());
         for (j, a) in self.acts.iter().enumerate() {
             for (i, item) in a.items.iter().enumerate() {
                 if a.results[i].is_some() || !seen.insert(Arc::as_ptr(&item.entry) as usize) {
@@ -195,14 +223,60 @@ impl<'a> Scheduler<'a> {
                     Err(TryLockError::Poisoned(p)) => p.into_inner(),
                     Err(TryLockError::WouldBlock) => continue,
                 };
-                if core.computes(item.step) && core.episode.scheduled_replan().is_some() {
+                if !core.computes(item.step) {
+                    plain.push((j, i));
+                } else if core.episode.scheduled_replan().is_some() || a.foreseen[i] == Some(true) {
                     replan.push(((j, i), core.episode.plan_cost_rows()));
+                } else if core.episode.options().mode == Mode::Diar && a.foreseen[i].is_none() {
+                    unsure.push(((j, i), core.episode.plan_cost_rows()));
                 } else {
                     plain.push((j, i));
                 }
             }
         }
+        // A step alone in its pass waits for nothing: no forecast needed.
+        if plain.len() + replan.len() + unsure.len() > 1 && !unsure.is_empty() {
+            let due = self.revaluations_due(&unsure);
+            for (((j, i), cost), due) in unsure.into_iter().zip(due) {
+                self.acts[j].foreseen[i] = Some(due);
+                if due { replan.push(((j, i), cost)) } else { plain.push((j, i)) }
+            }
+            // Back in arrival order (`acts` is, and so are the slots).
+            replan.sort_unstable_by_key(|&(slot, _)| slot);
+            plain.sort_unstable();
+        } else {
+            plain.extend(unsure.into_iter().map(|(slot, _)| slot));
+        }
         (plain, replan)
+    }
+
+    /// For each of `steps`: whether Adaptive Revaluation will make it re-plan, from V(s_now)
+    /// evaluated in one pass per planner. False when that cannot be told (a bad observation, a
+    /// failed pass, an episode another worker took meanwhile).
+    fn revaluations_due(&self, steps: &[(Slot, usize)]) -> Vec<bool> {
+        let item = |&((j, i), _): &(Slot, usize)| &self.acts[j].items[i];
+        let mut due = vec![false; steps.len()];
+        let mut done = vec![false; steps.len()];
+        for k in 0..steps.len() {
+            if done[k] {
+                continue;
+            }
+            let planner = &item(&steps[k]).entry.model.planner;
+            let group: Vec<usize> =
+                (k..steps.len()).filter(|&g| !done[g] && Arc::ptr_eq(&item(&steps[g]).entry.model.planner, planner)).collect();
+            let observations: Vec<&[f32]> = group.iter().map(|&g| item(&steps[g]).observation.as_slice()).collect();
+            let values = backend::values_now(planner, &observations);
+            for (&g, v) in group.iter().zip(values) {
+                done[g] = true;
+                let Some(v) = v else { continue };
+                due[g] = match item(&steps[g]).entry.core.try_lock() {
+                    Ok(core) => core.episode.revaluation_due(Some(v)),
+                    Err(TryLockError::Poisoned(p)) => p.into_inner().episode.revaluation_due(Some(v)),
+                    Err(TryLockError::WouldBlock) => false,
+                };
+            }
+        }
+        due
     }
 
     /// Decides `slots`: grouped by planner, in forward passes of at most `max_batch` steps.
