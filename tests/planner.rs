@@ -17,11 +17,13 @@ const H: usize = 5;
 struct Toy {
     shift: f32,
     v_rows: AtomicUsize,
+    /// Sets of n latents sampled (one per state per call).
+    draws: AtomicUsize,
 }
 
 impl Toy {
     fn new(shift: f32) -> Self {
-        Self { shift, v_rows: AtomicUsize::new(0) }
+        Self { shift, v_rows: AtomicUsize::new(0), draws: AtomicUsize::new(0) }
     }
 }
 
@@ -40,6 +42,7 @@ impl PolicyNetworks for Toy {
     }
     fn sample_latents(&self, states: &Tensor, n: usize, _s: &SamplerConfig, _g: f64, noise: &mut [SeededNoise]) -> diar::Result<Tensor> {
         let k = states.dim(0)?;
+        self.draws.fetch_add(k, Ordering::SeqCst);
         let mut v = vec![0f32; k * n * 2];
         for (i, ns) in noise.iter_mut().enumerate() {
             ns.fill_standard_normal(&mut v[i * n * 2..(i + 1) * n * 2]);
@@ -134,6 +137,42 @@ fn the_revaluation_forecast_names_exactly_the_steps_that_revaluate() {
         assert_eq!(seen > 0, mode == Mode::Diar, "{mode:?}: only diar revaluates");
         assert!(!ep.revaluation_due(None), "no V, no revaluation");
     }
+}
+
+#[test]
+fn reused_draws_replace_sampling_only_for_revaluations_within_reuse_steps() {
+    // shift −10: every predicted future is worse than the present, so every step revaluates and
+    // re-samples twice (three sets of latents per step without reuse).
+    let draws_per_step = |reuse_steps: u32, mode: Mode| {
+        let p = toy_planner(-10.0);
+        let mut opts = options(mode);
+        opts.revaluation.reuse_steps = reuse_steps;
+        let mut ep = p.start_episode(opts, 9).unwrap();
+        let mut out = Vec::new();
+        for t in 0..2 * H {
+            let before = p.networks().draws.load(Ordering::SeqCst);
+            let d = ep.act(&[0.01 * t as f32, 0.0]).unwrap();
+            out.push((p.networks().draws.load(Ordering::SeqCst) - before, d));
+        }
+        out
+    };
+    let fresh = draws_per_step(0, Mode::Diar);
+    assert!(fresh.iter().all(|(n, d)| *n == 3 && d.resamples == 2 && d.replanned.is_some()), "off by default: every plan samples");
+    let reused = draws_per_step(3, Mode::Diar);
+    // Steps 1–3 re-rank step 0's three sets; step 4 (4 steps on) samples again, and so on.
+    let sampled: Vec<usize> = reused.iter().map(|(n, _)| *n).collect();
+    assert_eq!(sampled, [3, 0, 0, 0, 3, 0, 0, 0, 3, 0]);
+    for (t, ((_, d), (_, f))) in reused.iter().zip(&fresh).enumerate() {
+        assert_eq!(d.replanned, f.replanned, "step {t}: the same re-plans");
+        assert_eq!(d.resamples, 2, "step {t}: the kept sets stand in for the re-samples too");
+    }
+    // Q(s, z) = z₀ does not depend on s: re-ranking a kept draw picks that draw's latent again.
+    assert_eq!(reused[1].1.action, reused[0].1.action);
+    assert_eq!(reused[1].1.q_best, reused[0].1.q_best);
+    // Horizon re-plans always sample, whatever reuse_steps says.
+    let norev = draws_per_step(100, Mode::NoRevaluation);
+    let sampled: Vec<usize> = norev.iter().map(|(n, _)| *n).collect();
+    assert_eq!(sampled, [1, 0, 0, 0, 0, 1, 0, 0, 0, 0]);
 }
 
 #[test]

@@ -240,6 +240,10 @@ struct EpisodeArgs {
     /// No revaluation re-plan before this many steps of a plan.
     #[arg(long)]
     min_steps_between: Option<u32>,
+    /// A revaluation within this many steps of the last sampled plan re-ranks its latents
+    /// instead of sampling (0: never, the paper's rule).
+    #[arg(long)]
+    reuse_steps: Option<u32>,
 }
 
 impl EpisodeArgs {
@@ -256,6 +260,7 @@ impl EpisodeArgs {
             max_resamples: self.max_resamples,
             check_after_plan: self.check_after_plan,
             min_steps_between: self.min_steps_between,
+            reuse_steps: self.reuse_steps,
         }
     }
 

@@ -98,6 +98,7 @@ pub fn options_to_pb(o: &EpisodeOptions, schedule: &Schedule) -> pb::EpisodeOpti
         max_resamples: Some(o.revaluation.max_resamples),
         check_after_plan: Some(o.revaluation.check_after_plan),
         min_steps_between: Some(o.revaluation.min_steps_between as u32),
+        reuse_steps: Some(o.revaluation.reuse_steps),
     }
 }
 

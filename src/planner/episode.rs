@@ -72,6 +72,17 @@ pub(super) struct ActivePlan {
     pub(super) executed: usize,
 }
 
+/// The latents of the episode's last fresh re-plan, kept for
+/// [`RevaluationOptions::reuse_steps`](super::RevaluationOptions::reuse_steps): one set of n per
+/// plan that step made (the first plan, then each re-sample), in network units.
+#[derive(Debug, Clone)]
+pub(super) struct KeptDraws {
+    /// The step (`counters.steps` before it) that sampled them.
+    pub(super) step: u64,
+    /// (n, latent) row-major per plan, in the order they were drawn.
+    pub(super) draws: Arc<Vec<Vec<f32>>>,
+}
+
 /// One episode's state. Pinned to the planner (and so the bundle version) it started with.
 #[derive(Debug)]
 pub struct Episode<M: PolicyNetworks = Bundle> {
@@ -80,11 +91,13 @@ pub struct Episode<M: PolicyNetworks = Bundle> {
     pub(super) noise: SeededNoise,
     pub(super) plan: Option<ActivePlan>,
     pub(super) counters: EpisodeCounters,
+    /// Only with `revaluation.reuse_steps` > 0.
+    pub(super) kept: Option<KeptDraws>,
 }
 
 impl<M: PolicyNetworks> Episode<M> {
     pub(crate) fn new(planner: Arc<Planner<M>>, options: EpisodeOptions, seed: u64) -> Self {
-        Self { planner, options, noise: SeededNoise::new(seed), plan: None, counters: EpisodeCounters::default() }
+        Self { planner, options, noise: SeededNoise::new(seed), plan: None, counters: EpisodeCounters::default(), kept: None }
     }
 
     /// The options.
@@ -131,6 +144,13 @@ impl<M: PolicyNetworks> Episode<M> {
             }
             _ => false,
         }
+    }
+
+    /// The kept draws a revaluation re-plan of the next step would re-rank instead of sampling
+    /// ([`RevaluationOptions::reuse_steps`](super::RevaluationOptions::reuse_steps)), if any.
+    pub(super) fn reusable_draws(&self) -> Option<Arc<Vec<Vec<f32>>>> {
+        let k = self.kept.as_ref()?;
+        self.options.revaluation.reuses(self.counters.steps.saturating_sub(k.step)).then(|| Arc::clone(&k.draws))
     }
 
     /// Latent rows one plan of this episode samples (its `num_samples`): the unit a scheduler

@@ -49,10 +49,37 @@ impl<M: PolicyNetworks> Planner<M> {
         noise: &mut [SeededNoise],
         keep_candidates: bool,
     ) -> Result<Vec<PlanCore>> {
-        let (k, obs, latent) = (states.len(), self.nets.obs_dim(), self.nets.latent_dim());
-        let st = self.tensor(states, obs)?;
+        let st = self.tensor(states, self.nets.obs_dim())?;
         let lat = self.nets.sample_latents(&st, opts.num_samples, &opts.sampler, opts.guidance_weight, noise)?;
-        let q = self.nets.min_q(&st, &lat)?.to_vec2::<f32>()?;
+        self.rank(&st, &lat, opts, keep_candidates)
+    }
+
+    /// Plans for `k` normalised states from given candidates instead of sampled ones: `draws[i]`
+    /// holds state i's latents, (n, latent) row-major, the same n for every state (a draw kept
+    /// from an earlier plan, see [`super::RevaluationOptions::reuse_steps`]).
+    pub(crate) fn plan_from_draws(
+        &self,
+        states: &[&[f32]],
+        draws: &[&[f32]],
+        opts: &EpisodeOptions,
+        keep_candidates: bool,
+    ) -> Result<Vec<PlanCore>> {
+        let latent = self.nets.latent_dim();
+        let n = draws.first().map_or(0, |d| d.len() / latent.max(1));
+        if draws.len() != states.len() || n == 0 || draws.iter().any(|d| d.len() != n * latent) {
+            return Err(Error::Planning(format!("{} kept draws do not hold n × {latent} values for {} states", draws.len(), states.len())));
+        }
+        let st = self.tensor(states, self.nets.obs_dim())?;
+        let flat: Vec<f32> = draws.concat();
+        let lat = candle_core::Tensor::from_vec(flat, (states.len(), n, latent), self.device())?;
+        self.rank(&st, &lat, opts, keep_candidates)
+    }
+
+    /// Lines 5–8 of Algorithm 2 for candidates `lat` (k, n, latent) of states `st` (k, obs):
+    /// min(Q1, Q2), argmax, the state decoder's ŝ_{t+H} and V(ŝ_{t+H}).
+    fn rank(&self, st: &candle_core::Tensor, lat: &candle_core::Tensor, opts: &EpisodeOptions, keep_candidates: bool) -> Result<Vec<PlanCore>> {
+        let (k, latent) = (st.dim(0)?, self.nets.latent_dim());
+        let q = self.nets.min_q(st, lat)?.to_vec2::<f32>()?;
         let lat_rows = lat.to_vec3::<f32>()?;
         let mut best = Vec::with_capacity(k);
         for (i, qs) in q.iter().enumerate() {
@@ -61,7 +88,7 @@ impl<M: PolicyNetworks> Planner<M> {
         }
         let zs: Vec<&[f32]> = best.iter().enumerate().map(|(i, &b)| lat_rows[i][b].as_slice()).collect();
         let zt = self.tensor(&zs, latent)?;
-        let future = self.nets.predict_future(&st, &zt)?;
+        let future = self.nets.predict_future(st, &zt)?;
         let v_future = if opts.mode.uses_value() { Some(self.nets.value(&future)?.to_vec1::<f32>()?) } else { None };
         let future = future.to_vec2::<f32>()?;
         Ok((0..k)

@@ -13,6 +13,14 @@
 //! - bounded re-sampling after a plan (`check_after_plan`, at most `max_resamples`, keeping the
 //!   plan with the highest V(ŝ_{t+H})).
 //!
+//! One option departs from the paper and is off by default: `reuse_steps`. Near the goal the test
+//! fails at nearly every step, and each failure draws 1 + `max_resamples` fresh sets of n latents
+//! through the diffusion model. With `reuse_steps` = k > 0, a revaluation within k steps of the
+//! episode's last fresh draw re-ranks that draw's latents (each set: the first plan's and each
+//! re-sample's) under Q(s_now, ·) instead of sampling anew: the same selection (argmax Q per set,
+//! the check after each, the highest V(ŝ_{t+H}) kept), on candidates proposed for a state at most
+//! k steps old. docs/performance-serving.md measures its effect on the score.
+//!
 //! Only mode [`Mode::Diar`] revaluates; the other modes execute every latent for H steps.
 
 use serde::{Deserialize, Serialize};
@@ -34,11 +42,15 @@ pub struct RevaluationOptions {
     /// Do not re-plan for revaluation before this many steps of a plan were executed (0 = any
     /// step). Default 0.
     pub min_steps_between: usize,
+    /// A revaluation within this many steps of the episode's last fresh draw of latents re-ranks
+    /// that draw's candidates under Q(s_now, ·) instead of sampling new ones (see the module
+    /// docs). Default 0: every plan samples afresh (the paper's rule).
+    pub reuse_steps: u32,
 }
 
 impl Default for RevaluationOptions {
     fn default() -> Self {
-        Self { check_after_plan: true, max_resamples: 2, margin: 0.0, min_steps_between: 0 }
+        Self { check_after_plan: true, max_resamples: 2, margin: 0.0, min_steps_between: 0, reuse_steps: 0 }
     }
 }
 
@@ -65,6 +77,14 @@ impl RevaluationOptions {
             && self.check_after_plan
             && resamples < self.max_resamples
             && triggers(v_now, v_future, self.margin)
+    }
+}
+
+impl RevaluationOptions {
+    /// Whether a revaluation re-plan `age` steps after the episode's last fresh draw re-ranks
+    /// that draw instead of sampling (`reuse_steps` > 0 and `age` ≤ `reuse_steps`).
+    pub fn reuses(&self, age: u64) -> bool {
+        self.reuse_steps > 0 && age <= u64::from(self.reuse_steps)
     }
 }
 
@@ -116,6 +136,14 @@ mod tests {
         assert!(!o.resamples(Mode::NoRevaluation, 0, hi, lo));
         let off = RevaluationOptions { check_after_plan: false, ..o };
         assert!(!off.resamples(Mode::Diar, 0, hi, lo));
+    }
+
+    #[test]
+    fn reuse_is_off_by_default_and_bounded_by_age() {
+        assert!(!RevaluationOptions::default().reuses(0), "off by default");
+        let o = RevaluationOptions { reuse_steps: 3, ..Default::default() };
+        assert!(o.reuses(1) && o.reuses(3));
+        assert!(!o.reuses(4), "older draws are sampled afresh");
     }
 
     #[test]

@@ -4,7 +4,7 @@
 
 use std::sync::Arc;
 
-use super::episode::{ActivePlan, Decision, Episode, ReplanReason};
+use super::episode::{ActivePlan, Decision, Episode, KeptDraws, ReplanReason};
 use super::plan::PlanCore;
 use super::revaluation::improves;
 use super::{Planner, PolicyNetworks};
@@ -81,7 +81,10 @@ impl<M: PolicyNetworks> Planner<M> {
                 let o = &ep.options;
                 o.revaluation.replans(o.mode, p.executed, v_now[i], p.core.v_future).then_some(ReplanReason::Revaluation)
             });
-            replans[i] = reason.map(|reason| Replan::new(reason, &ep.noise));
+            replans[i] = reason.map(|reason| {
+                let reuse = if reason == ReplanReason::Revaluation { ep.reusable_draws() } else { None };
+                Replan::new(reason, &ep.noise, reuse)
+            });
         }
         self.make_plans(episodes, &mut replans, &state, &v_now)?;
 
@@ -128,7 +131,9 @@ impl<M: PolicyNetworks> Planner<M> {
 
     /// The new plans, batched per group of identical sampling options, re-sampled while the check
     /// right after a plan fails (bounded, keeping the highest V(ŝ_{t+H})). Noise is forked per
-    /// episode, so a plan depends only on the episode's seed and history.
+    /// episode, so a plan depends only on the episode's seed and history. A revaluation that may
+    /// reuse the episode's kept draws ([`super::RevaluationOptions::reuse_steps`]) re-ranks the
+    /// kept set of each round instead of sampling one (and samples the rounds it has none for).
     fn make_plans<'s>(
         &self,
         episodes: &[&mut Episode<M>],
@@ -140,11 +145,30 @@ impl<M: PolicyNetworks> Planner<M> {
         let mut round = 0u32;
         while !pending.is_empty() {
             for group in group_by_options(&pending, episodes) {
-                let rows: Vec<&[f32]> = group.iter().map(|&i| state(i)).collect();
-                let mut streams: Vec<SeededNoise> = group.iter().map(|&i| replan_of(replans, i).fork.fork()).collect();
-                let plans = self.plan_normalized(&rows, &episodes[group[0]].options, &mut streams, false)?;
-                for (&i, p) in group.iter().zip(plans) {
-                    replan_of(replans, i).offer(p, round > 0);
+                let opts = &episodes[group[0]].options;
+                let (reusing, fresh): (Vec<usize>, Vec<usize>) =
+                    group.iter().partition(|&&i| replan_of(replans, i).kept_draw(round).is_some());
+                if !fresh.is_empty() {
+                    let rows: Vec<&[f32]> = fresh.iter().map(|&i| state(i)).collect();
+                    let mut streams: Vec<SeededNoise> = fresh.iter().map(|&i| replan_of(replans, i).fork.fork()).collect();
+                    let keep = fresh.iter().any(|&i| episodes[i].options.revaluation.reuse_steps > 0);
+                    let plans = self.plan_normalized(&rows, opts, &mut streams, keep)?;
+                    for (&i, p) in fresh.iter().zip(plans) {
+                        let keep = episodes[i].options.revaluation.reuse_steps > 0;
+                        replan_of(replans, i).offer(p, round > 0, keep);
+                    }
+                }
+                if !reusing.is_empty() {
+                    let rows: Vec<&[f32]> = reusing.iter().map(|&i| state(i)).collect();
+                    let kept: Vec<Arc<Vec<Vec<f32>>>> =
+                        reusing.iter().map(|&i| Arc::clone(replan_of(replans, i).reuse.as_ref().expect("partitioned above. This is a bug."))).collect();
+                    let draws: Vec<&[f32]> = kept.iter().map(|d| d[round as usize].as_slice()).collect();
+                    let plans = self.plan_from_draws(&rows, &draws, opts, false)?;
+                    for (&i, p) in reusing.iter().zip(plans) {
+                        let r = replan_of(replans, i);
+                        r.reused = true;
+                        r.offer(p, round > 0, false);
+                    }
                 }
             }
             pending.retain(|&i| {
@@ -174,19 +198,36 @@ struct Replan {
     plan: Option<PlanCore>,
     /// Re-samples after the first plan.
     resamples: u32,
+    /// The episode's kept draws this revaluation may re-rank instead of sampling.
+    reuse: Option<Arc<Vec<Vec<f32>>>>,
+    /// Whether any plan of this step came from the kept draws (then they stay as they are).
+    reused: bool,
+    /// The latents this step sampled, one set per plan, when the episode keeps them.
+    draws: Vec<Vec<f32>>,
 }
 
 impl Replan {
-    fn new(reason: ReplanReason, noise: &SeededNoise) -> Self {
+    fn new(reason: ReplanReason, noise: &SeededNoise, reuse: Option<Arc<Vec<Vec<f32>>>>) -> Self {
         let mut noise = noise.clone();
         let fork = noise.fork();
-        Self { reason, noise, fork, plan: None, resamples: 0 }
+        Self { reason, noise, fork, plan: None, resamples: 0, reuse, reused: false, draws: Vec::new() }
     }
 
-    /// Takes `p` if it is the first plan or improves on the kept one; counts re-samples.
-    fn offer(&mut self, p: PlanCore, resample: bool) {
+    /// The kept set of latents for plan `round` of this step (0: the first plan), if it reuses.
+    fn kept_draw(&self, round: u32) -> Option<&[f32]> {
+        self.reuse.as_ref()?.get(round as usize).map(Vec::as_slice)
+    }
+
+    /// Takes `p` if it is the first plan or improves on the kept one; counts re-samples, and
+    /// keeps `p`'s sampled latents when `keep_draw`.
+    fn offer(&mut self, mut p: PlanCore, resample: bool, keep_draw: bool) {
         if resample {
             self.resamples += 1;
+        }
+        if let Some((latents, _, _)) = p.candidates.take()
+            && keep_draw
+        {
+            self.draws.push(latents);
         }
         if self.plan.as_ref().is_none_or(|old| improves(p.v_future, old.v_future)) {
             self.plan = Some(p);
@@ -199,6 +240,9 @@ impl<M: PolicyNetworks> Episode<M> {
     fn commit(&mut self, replan: Option<Replan>, v_now: Option<f32>, action: Vec<f32>) -> Decision {
         let (reason, resamples) = (replan.as_ref().map(|r| r.reason), replan.as_ref().map_or(0, |r| r.resamples));
         if let Some(r) = replan {
+            if self.options.revaluation.reuse_steps > 0 && !r.reused {
+                self.kept = Some(KeptDraws { step: self.counters.steps, draws: Arc::new(r.draws) });
+            }
             self.noise = r.noise;
             self.plan = Some(ActivePlan { core: r.plan.expect("planned before commit. This is a bug."), executed: 0 });
             self.counters.plans += 1 + u64::from(resamples);

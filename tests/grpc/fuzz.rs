@@ -163,12 +163,13 @@ fn options() -> impl Strategy<Value = pb::EpisodeOptions> {
             prop::option::of(small_or_any(0..4)),
             prop::option::of(any::<bool>()),
             prop::option::of(any::<u32>()),
+            prop::option::of(small_or_any(0..40)),
         ),
     )
         .prop_map(
             |(
                 (num_samples, sampler, sampler_steps, mode, guidance_weight, eta),
-                (extra, margin, resamples, check, between),
+                (extra, margin, resamples, check, between, reuse),
             )| {
                 pb::EpisodeOptions {
                     num_samples,
@@ -182,6 +183,7 @@ fn options() -> impl Strategy<Value = pb::EpisodeOptions> {
                     max_resamples: resamples,
                     check_after_plan: check,
                     min_steps_between: between,
+                    reuse_steps: reuse,
                 }
             },
         )

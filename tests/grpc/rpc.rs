@@ -118,6 +118,7 @@ async fn modes_and_seeds() {
         max_resamples: Some(1),
         min_steps_between: Some(2),
         check_after_plan: Some(false),
+        reuse_steps: Some(4),
         ..Default::default()
     };
     let started =
@@ -125,6 +126,7 @@ async fn modes_and_seeds() {
     let o = started.unwrap().into_inner().options.unwrap();
     assert_eq!((o.sampler.as_deref(), o.sampler_steps, o.extra_steps, o.eta), (Some("ddpm"), Some(50), Some(2), None));
     assert_eq!((o.max_resamples, o.min_steps_between, o.check_after_plan), (Some(1), Some(2), Some(false)));
+    assert_eq!(o.reuse_steps, Some(4));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

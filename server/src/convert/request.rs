@@ -202,6 +202,9 @@ pub fn resolve_options(
     if let Some(m) = r.min_steps_between {
         o.revaluation.min_steps_between = m as usize;
     }
+    if let Some(k) = r.reuse_steps {
+        o.revaluation.reuse_steps = k;
+    }
     o.validate(schedule).map_err(|e| ServeError::from(e).in_field(prefix))?;
     Ok(o)
 }

@@ -19,7 +19,7 @@ REPLAN_REASON_HORIZON: ReplanReason
 REPLAN_REASON_REVALUATION: ReplanReason
 
 class EpisodeOptions(_message.Message):
-    __slots__ = ("num_samples", "sampler", "sampler_steps", "mode", "guidance_weight", "eta", "extra_steps", "revaluation_margin", "max_resamples", "check_after_plan", "min_steps_between")
+    __slots__ = ("num_samples", "sampler", "sampler_steps", "mode", "guidance_weight", "eta", "extra_steps", "revaluation_margin", "max_resamples", "check_after_plan", "min_steps_between", "reuse_steps")
     NUM_SAMPLES_FIELD_NUMBER: _ClassVar[int]
     SAMPLER_FIELD_NUMBER: _ClassVar[int]
     SAMPLER_STEPS_FIELD_NUMBER: _ClassVar[int]
@@ -31,6 +31,7 @@ class EpisodeOptions(_message.Message):
     MAX_RESAMPLES_FIELD_NUMBER: _ClassVar[int]
     CHECK_AFTER_PLAN_FIELD_NUMBER: _ClassVar[int]
     MIN_STEPS_BETWEEN_FIELD_NUMBER: _ClassVar[int]
+    REUSE_STEPS_FIELD_NUMBER: _ClassVar[int]
     num_samples: int
     sampler: str
     sampler_steps: int
@@ -42,7 +43,8 @@ class EpisodeOptions(_message.Message):
     max_resamples: int
     check_after_plan: bool
     min_steps_between: int
-    def __init__(self, num_samples: _Optional[int] = ..., sampler: _Optional[str] = ..., sampler_steps: _Optional[int] = ..., mode: _Optional[str] = ..., guidance_weight: _Optional[float] = ..., eta: _Optional[float] = ..., extra_steps: _Optional[int] = ..., revaluation_margin: _Optional[float] = ..., max_resamples: _Optional[int] = ..., check_after_plan: _Optional[bool] = ..., min_steps_between: _Optional[int] = ...) -> None: ...
+    reuse_steps: int
+    def __init__(self, num_samples: _Optional[int] = ..., sampler: _Optional[str] = ..., sampler_steps: _Optional[int] = ..., mode: _Optional[str] = ..., guidance_weight: _Optional[float] = ..., eta: _Optional[float] = ..., extra_steps: _Optional[int] = ..., revaluation_margin: _Optional[float] = ..., max_resamples: _Optional[int] = ..., check_after_plan: _Optional[bool] = ..., min_steps_between: _Optional[int] = ..., reuse_steps: _Optional[int] = ...) -> None: ...
 
 class ListModelsRequest(_message.Message):
     __slots__ = ()
