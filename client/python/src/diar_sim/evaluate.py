@@ -29,6 +29,8 @@ order episodes run in. Every episode is a fresh server episode (StartEpisode ...
 
 ``--vector K`` steps K envs side by side and makes one ActBatch call per step; otherwise each
 step is one Act call (``--transport stream``: one StreamEpisode call per episode).
+``--concurrent K`` (without ``--vector``) runs K such episodes at once, each in its own thread
+with its own env, the way K simulators share one server; results do not change, only timing.
 """
 
 from __future__ import annotations
@@ -81,6 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vector", type=int, default=1, help="K envs side by side, one ActBatch per step")
     p.add_argument("--transport", choices=["unary", "stream"], default="unary",
                    help="without --vector: one Act per step, or one StreamEpisode per episode")
+    p.add_argument("--concurrent", type=int, default=1,
+                   help="without --vector: K episodes at once, one thread and env each (default 1)")
     p.add_argument("--max-steps", type=int, default=None,
                    help="cut episodes short (tests only: the score is then not D4RL's)")
     p.add_argument("--out", required=True, help="results JSON")
@@ -98,8 +102,10 @@ def main(argv=None) -> int:
     import os
 
     args = build_parser().parse_args(argv)
-    if args.episodes < 1 or args.seeds < 1 or args.vector < 1:
-        raise SystemExit("--episodes, --seeds and --vector must be >= 1")
+    if args.episodes < 1 or args.seeds < 1 or args.vector < 1 or args.concurrent < 1:
+        raise SystemExit("--episodes, --seeds, --vector and --concurrent must be >= 1")
+    if args.vector > 1 and args.concurrent > 1:
+        raise SystemExit("--concurrent K runs K single-env episodes at once; it does not combine with --vector")
     if args.first_seed < 0 or args.first_episode < 0:
         raise SystemExit("--first-seed and --first-episode must be >= 0")
     if args.vector > 1 and args.transport != "unary":

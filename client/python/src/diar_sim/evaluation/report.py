@@ -12,6 +12,7 @@ def format_report(res: dict) -> str:
         + (" [RANDOM WEIGHTS]" if m["random_weights"] else "")
         + f", mode {opts.get('mode', '?')}, {opts.get('num_samples', '?')} samples, "
         f"{opts.get('sampler', '?')}/{opts.get('sampler_steps', '?')}, {cfg['transport']}"
+        + (f" x{cfg['concurrent']} at once" if cfg.get("concurrent", 1) > 1 else "")
         + ("" if cfg["full_length"] else f"  (SHORTENED to {cfg['max_steps']} steps: not a D4RL score)"),
         "",
         f"{'seed':>4} {'episodes':>8} {'score':>7} {'return mean ± std':>20} {'success':>8} "
@@ -43,9 +44,12 @@ def format_report(res: dict) -> str:
         if p.get("count"):
             lines.append(f"latency ({label}, client ms, n={p['count']}): p50 {p['p50']:.3f}  p90 {p['p90']:.3f}  "
                          f"p99 {p['p99']:.3f}  max {p['max']:.3f}")
-    p = lat.get("server_time_per_step", {})
-    if p.get("count"):
-        lines.append(f"server time per step (ms): p50 {p['p50']:.3f}  p99 {p['p99']:.3f}  max {p['max']:.3f}")
+    for key, label in (("server_time_per_step", "per step"), ("server_time_replan_step", "re-planning steps"),
+                       ("server_time_plain_step", "other steps")):
+        p = lat.get(key, {})
+        if p.get("count"):
+            lines.append(f"server time, {label} (ms, n={p['count']}): p50 {p['p50']:.3f}  p99 {p['p99']:.3f}  "
+                         f"max {p['max']:.3f}")
     t = res["timing"]
     lines.append(f"wall {t['wall_s']:.1f} s, {t['env_steps_per_s']:.0f} env steps/s"
                  + (f" ({lat['unit']})" if lat else f" (merged from {len(res.get('merged_from', []))} shards)"))

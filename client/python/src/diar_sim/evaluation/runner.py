@@ -49,12 +49,19 @@ class Evaluator:
         self.latencies: list[float] = []  # client-observed seconds per call
         self.replan_latencies: list[float] = []  # calls where a step re-planned
         self.plain_latencies: list[float] = []
-        self.server_us: list[int] = []
+        self.server_us: list[int] = []  # server time per episode step (arrival to answer), µs
+        self.server_replan_us: list[int] = []  # steps that re-planned
+        self.server_plain_us: list[int] = []  # steps that executed their plan
         self.resolved_options = None
 
     def log(self, msg: str) -> None:
         if not self.args.quiet:
             print(msg, file=sys.stderr, flush=True)
+
+    def _server_time(self, r) -> None:
+        """Records one step's server time (list appends: safe from the --concurrent threads)."""
+        self.server_us.append(r.server_time_us)
+        (self.server_replan_us if r.replanned else self.server_plain_us).append(r.server_time_us)
 
     # -- running --
     def _run_single(self, env, seed: int, episode: int) -> Episode:
@@ -76,7 +83,7 @@ class Evaluator:
                 lat = agent.latencies[-1]
                 self.latencies.append(lat)
                 (self.replan_latencies if r.replanned else self.plain_latencies).append(lat)
-                self.server_us.append(r.server_time_us)
+                self._server_time(r)
                 if terminated:
                     break
             if keep:
@@ -111,7 +118,7 @@ class Evaluator:
                 for i in range(k):
                     o, reward, _, _, _ = envs[i].step(actions[i])
                     eps[i].record(t, obs[i, :2], reason_name(rs[i].replan_reason), reward, keep[i])
-                    self.server_us.append(rs[i].server_time_us)
+                    self._server_time(rs[i])
                     nxt[i] = o
                 obs = nxt
             for i in range(k):
@@ -129,6 +136,27 @@ class Evaluator:
             raise
         return eps
 
+    def _run_concurrent(self, envs, seed: int, episodes: list[int]) -> list[Episode]:
+        """``episodes`` of ``seed``, ``len(envs)`` at once: each thread steps its own env through
+        single-env episodes back to back (one Act or stream call per step); returned in episode
+        order."""
+        import queue
+        from concurrent.futures import ThreadPoolExecutor
+
+        free: queue.SimpleQueue = queue.SimpleQueue()
+        for env in envs:
+            free.put(env)
+
+        def one(e: int) -> Episode:
+            env = free.get()
+            try:
+                return self._run_single(env, seed, e)
+            finally:
+                free.put(env)
+
+        with ThreadPoolExecutor(max_workers=len(envs), thread_name_prefix="diar-eval") as pool:
+            return list(pool.map(one, episodes))
+
     def run(self) -> dict:
         a = self.args
         self.client.wait_for_serving(timeout=a.wait)
@@ -139,9 +167,10 @@ class Evaluator:
         random_note = " (RANDOM WEIGHTS: a placeholder, not a trained policy)" if info.random_weights else ""
         self.log(f"{self.spec.d4rl_env_id} via {a.server}: model {info.name} v{info.version}{random_note}, "
                  f"{a.episodes} episodes x {a.seeds} seeds, {self.horizon} steps each, "
-                 f"{'ActBatch x' + str(a.vector) if a.vector > 1 else a.transport}")
+                 f"{'ActBatch x' + str(a.vector) if a.vector > 1 else a.transport}"
+                 + (f", {a.concurrent} at once" if a.concurrent > 1 else ""))
         # Every reset is seeded (episode_seeds), so the envs need no construction seed.
-        envs = [gymnasium.make(env_id(self.maze)) for _ in range(max(1, a.vector))]
+        envs = [gymnasium.make(env_id(self.maze)) for _ in range(max(1, a.vector, a.concurrent))]
         try:
             episodes, wall = self._run_seeds(envs)
         finally:
@@ -173,6 +202,8 @@ class Evaluator:
                 for start in range(a.first_episode, end, k):
                     chunk = list(range(start, min(start + k, end)))
                     seed_eps += self._run_vector(envs, seed, chunk)
+            elif a.concurrent > 1:
+                seed_eps += self._run_concurrent(envs, seed, list(range(a.first_episode, a.first_episode + a.episodes)))
             else:
                 for e in range(a.first_episode, a.first_episode + a.episodes):
                     seed_eps.append(self._run_single(envs[0], seed, e))
@@ -200,6 +231,7 @@ class Evaluator:
                 "seeds": list(range(a.first_seed, a.first_seed + a.seeds)),
                 "max_steps": self.horizon, "full_length": self.horizon == self.spec.horizon,
                 "vector": a.vector, "transport": "act_batch" if a.vector > 1 else a.transport,
+                "concurrent": a.concurrent,
                 "requested_options": _summary_dict(self.options), "resolved_options": self.resolved_options,
                 "seeding": "numpy SeedSequence([seed, episode]) -> (env reset seed, server episode seed)",
             },
@@ -212,6 +244,8 @@ class Evaluator:
                 "replan_calls": percentiles(self.replan_latencies, 1e3),
                 "plain_calls": percentiles(self.plain_latencies, 1e3),
                 "server_time_per_step": percentiles(self.server_us, 1e-3),
+                "server_time_replan_step": percentiles(self.server_replan_us, 1e-3),
+                "server_time_plain_step": percentiles(self.server_plain_us, 1e-3),
             },
             "timing": {"wall_s": wall, "env_steps_per_s": overall["steps"] / wall if wall > 0 else None},
             "episodes": records,
