@@ -13,12 +13,14 @@
 //! Which steps re-plan: those the planner schedules ([`Episode::scheduled_replan`]: no plan yet,
 //! or the plan's H actions spent), and those Adaptive Revaluation will make re-plan, told apart by
 //! evaluating V(s_now) of the other steps of revaluating episodes in one small pass
-//! ([`Episode::revaluation_due`]; skipped when the step is alone in the pass). So a step that only
-//! executes its current plan (well under a millisecond) never shares a forward pass with a
-//! re-plan and waits behind at most one re-plan pass of its own worker (none when another worker
-//! is free, which fewer lanes than workers guarantee), and re-plans are still batched. Only the earliest pending step of an episode is
-//! eligible in a pass, which keeps each episode's steps in arrival order; an episode another
-//! worker is deciding waits for the next pass.
+//! ([`Episode::revaluation_due`]). A lone step of a revaluating episode (all the worker holds)
+//! skips that forecast when a lane is free: it is decided under the lane, re-planning or not. So
+//! a step that only executes its current plan (well under a millisecond) never shares a forward
+//! pass with a re-plan and waits behind at most one re-plan pass of its own worker (none when
+//! another worker is free, which fewer lanes than workers guarantee), and re-plans are still
+//! batched. Only the earliest pending step of an episode is eligible in a pass, which keeps each
+//! episode's steps in arrival order; an episode another worker is deciding waits for the next
+//! pass.
 //!
 //! [`Episode::scheduled_replan`]: diar::planner::Episode::scheduled_replan
 //! [`Episode::revaluation_due`]: diar::planner::Episode::revaluation_due
@@ -127,6 +129,16 @@ impl<'a> Scheduler<'a> {
     /// One pass (see the module docs); whether anything was eligible.
     pub(super) fn pass(&mut self) -> bool {
         self.settle();
+        // A lone step that may revaluate needs no forecast when a lane is free: it is decided
+        // under that lane, and re-plans there if it must.
+        let lanes: &'a Lanes = self.lanes;
+        let lone = self.lone_unsure().and_then(|slot| lanes.try_take(self.worker).map(|lane| (slot, lane)));
+        if let Some((slot, _lane)) = lone {
+            self.decide(&[slot]);
+            self.answer_finished();
+            self.settle();
+            return true;
+        }
         let (plain, replan) = self.eligible();
         let mut progressed = !plain.is_empty();
         if !plain.is_empty() {
@@ -234,8 +246,7 @@ impl<'a> Scheduler<'a> {
                 }
             }
         }
-        // A step alone in its pass waits for nothing: no forecast needed.
-        if plain.len() + replan.len() + unsure.len() > 1 && !unsure.is_empty() {
+        if !unsure.is_empty() {
             let due = self.revaluations_due(&unsure);
             for (((j, i), cost), due) in unsure.into_iter().zip(due) {
                 self.acts[j].foreseen[i] = Some(due);
@@ -244,10 +255,32 @@ impl<'a> Scheduler<'a> {
             // Back in arrival order (`acts` is, and so are the slots).
             replan.sort_unstable_by_key(|&(slot, _)| slot);
             plain.sort_unstable();
-        } else {
-            plain.extend(unsure.into_iter().map(|(slot, _)| slot));
         }
         (plain, replan)
+    }
+
+    /// The one undecided step held, when it is all this worker holds and its episode may
+    /// revaluate (mode diar, nothing scheduled, not yet forecast, not a replay or refusal).
+    fn lone_unsure(&self) -> Option<Slot> {
+        if !self.plans.is_empty() {
+            return None;
+        }
+        let mut undecided =
+            self.acts.iter().enumerate().flat_map(|(j, a)| (0..a.items.len()).filter(move |&i| a.results[i].is_none()).map(move |i| (j, i)));
+        let (j, i) = undecided.next()?;
+        if undecided.next().is_some() || self.acts[j].foreseen[i].is_some() {
+            return None;
+        }
+        let item = &self.acts[j].items[i];
+        let core = match item.entry.core.try_lock() {
+            Ok(core) => core,
+            Err(TryLockError::Poisoned(p)) => p.into_inner(),
+            Err(TryLockError::WouldBlock) => return None,
+        };
+        let unsure = core.computes(item.step)
+            && core.episode.scheduled_replan().is_none()
+            && core.episode.options().mode == Mode::Diar;
+        unsure.then_some((j, i))
     }
 
     /// For each of `steps`: whether Adaptive Revaluation will make it re-plan, from V(s_now)
