@@ -7,8 +7,15 @@ use tracing_subscriber::EnvFilter;
 fn main() -> anyhow::Result<()> {
     let cfg = Config::load()?;
     let compute_threads = cfg.effective_compute_threads(std::env::var("RAYON_NUM_THREADS").ok().as_deref());
-    // SAFETY: no other thread exists yet (the runtime starts below).
+    // SAFETY: no other thread exists yet (the runtime starts below). candle reads the variable.
     unsafe { std::env::set_var("RAYON_NUM_THREADS", compute_threads.to_string()) };
+    // The one compute pool, built before any pass needs it, so its threads carry a name of their
+    // own (they would inherit that of whichever thread first used rayon).
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(compute_threads)
+        .thread_name(|i| format!("diar-compute-{i}"))
+        .build_global()
+        .context("starting the compute pool")?;
     init_tracing(&cfg)?;
     tracing::info!(workers = cfg.workers, replan_workers = cfg.effective_replan_workers(), compute_threads, cores = diar_server::config::machine_cores(), "inference threads");
     let runtime = tokio::runtime::Builder::new_multi_thread()
