@@ -94,6 +94,20 @@ def test_vector_and_stream_modes_agree_and_plot(tmp_path):
             assert f.read(8) == b"\x89PNG\r\n\x1a\n"
 
 
+def test_concurrent_episodes_decide_as_sequential_ones(tmp_path):
+    # --concurrent K steps K episodes at once (threads): timing changes, decisions do not.
+    common = ["--episodes", "3", "--seeds", "1", "--max-steps", "40", "--num-samples", "8"]
+    conc, stdout = _eval(tmp_path, "concurrent", *common, "--concurrent", "3")
+    seq, _ = _eval(tmp_path, "sequential", *common)
+    assert conc["config"]["concurrent"] == 3 and "x3 at once" in stdout
+    key = lambda r: [(e["seed"], e["episode"], e["return"], e["replans"]) for e in r["episodes"]]  # noqa: E731
+    assert key(conc) == key(seq)
+    lat = conc["latency_ms"]
+    split = lat["server_time_replan_step"]["count"] + lat["server_time_plain_step"]["count"]
+    assert split == lat["server_time_per_step"]["count"] == 3 * 40
+    assert lat["server_time_replan_step"]["count"] >= 3, "every episode's first step re-plans"
+
+
 def test_shards_merge_into_the_unsplit_evaluation(tmp_path):
     common = ["--seeds", "2", "--max-steps", "30", "--mode", "no_revaluation", "--num-samples", "8", "--vector", "2"]
     whole, _ = _eval(tmp_path, "whole", "--episodes", "3", *common)
