@@ -72,6 +72,17 @@ pub(super) struct ActivePlan {
     pub(super) executed: usize,
 }
 
+/// The latents of the episode's last fresh re-plan, kept for
+/// [`RevaluationOptions::reuse_steps`](super::RevaluationOptions::reuse_steps): one set of n per
+/// plan that step made (the first plan, then each re-sample), in network units.
+#[derive(Debug, Clone)]
+pub(super) struct KeptDraws {
+    /// The step (`counters.steps` before it) that sampled them.
+    pub(super) step: u64,
+    /// (n, latent) row-major per plan, in the order they were drawn.
+    pub(super) draws: Arc<Vec<Vec<f32>>>,
+}
+
 /// One episode's state. Pinned to the planner (and so the bundle version) it started with.
 #[derive(Debug)]
 pub struct Episode<M: PolicyNetworks = Bundle> {
@@ -80,11 +91,13 @@ pub struct Episode<M: PolicyNetworks = Bundle> {
     pub(super) noise: SeededNoise,
     pub(super) plan: Option<ActivePlan>,
     pub(super) counters: EpisodeCounters,
+    /// Only with `revaluation.reuse_steps` > 0.
+    pub(super) kept: Option<KeptDraws>,
 }
 
 impl<M: PolicyNetworks> Episode<M> {
     pub(crate) fn new(planner: Arc<Planner<M>>, options: EpisodeOptions, seed: u64) -> Self {
-        Self { planner, options, noise: SeededNoise::new(seed), plan: None, counters: EpisodeCounters::default() }
+        Self { planner, options, noise: SeededNoise::new(seed), plan: None, counters: EpisodeCounters::default(), kept: None }
     }
 
     /// The options.
@@ -117,6 +130,27 @@ impl<M: PolicyNetworks> Episode<M> {
             Some(p) if p.executed >= self.planner.networks().horizon() => Some(ReplanReason::Horizon),
             Some(_) => None,
         }
+    }
+
+    /// Whether Adaptive Revaluation re-plans the next step when V(s_now) is `v_now`: the test the
+    /// step applies when no re-plan is scheduled ([`Episode::scheduled_replan`] is `None`). False
+    /// when a re-plan is scheduled anyway, or the mode does not revaluate. A scheduler that
+    /// evaluates V(s_now) itself can so tell which steps will plan before deciding them.
+    pub fn revaluation_due(&self, v_now: Option<f32>) -> bool {
+        match &self.plan {
+            Some(p) if self.scheduled_replan().is_none() => {
+                let o = &self.options;
+                o.revaluation.replans(o.mode, p.executed, v_now, p.core.v_future)
+            }
+            _ => false,
+        }
+    }
+
+    /// The kept draws a revaluation re-plan of the next step would re-rank instead of sampling
+    /// ([`RevaluationOptions::reuse_steps`](super::RevaluationOptions::reuse_steps)), if any.
+    pub(super) fn reusable_draws(&self) -> Option<Arc<Vec<Vec<f32>>>> {
+        let k = self.kept.as_ref()?;
+        self.options.revaluation.reuses(self.counters.steps.saturating_sub(k.step)).then(|| Arc::clone(&k.draws))
     }
 
     /// Latent rows one plan of this episode samples (its `num_samples`): the unit a scheduler
