@@ -16,7 +16,8 @@ services:
       DIAR_METRICS_ADDR: 0.0.0.0:9464
       DIAR_MODELS: /models
       DIAR_DEFAULT_MODEL: maze2d-umaze
-      DIAR_WORKERS: "1"
+      # One worker and one compute thread per CPU (the server's defaults on a 2-CPU host).
+      DIAR_WORKERS: "2"
       DIAR_COMPUTE_THREADS: "2"
       DIAR_SHUTDOWN_GRACE: 2s
       DIAR_DRAIN_TIMEOUT: 10s

@@ -18,8 +18,10 @@ data:
   DIAR_EPISODE_TTL: 10m
   DIAR_MAX_QUEUE: "1024"
   DIAR_MAX_BATCH: "64"
-  DIAR_WORKERS: "1"
-  # Threads per tensor operation: match the container's CPU request.
+  # Workers and the threads one pass splits over: the container's 2 CPUs, as the server's own
+  # defaults would choose (std's available_parallelism reads the cgroup quota); one worker is
+  # kept free of re-plans for the steps that only execute their plan (docs/performance.md).
+  DIAR_WORKERS: "2"
   DIAR_COMPUTE_THREADS: "2"
   # On SIGTERM: NOT_SERVING for DIAR_SHUTDOWN_GRACE while the endpoint removal propagates, then
   # up to DIAR_DRAIN_TIMEOUT for in-flight calls. terminationGracePeriodSeconds must exceed both.

@@ -19,7 +19,7 @@
 //! episode's last fresh draw re-ranks that draw's latents (each set: the first plan's and each
 //! re-sample's) under Q(s_now, ·) instead of sampling anew: the same selection (argmax Q per set,
 //! the check after each, the highest V(ŝ_{t+H}) kept), on candidates proposed for a state at most
-//! k steps old. docs/performance-serving.md measures its effect on the score.
+//! k steps old. docs/performance.md (Serving) measures its effect on the score.
 //!
 //! Only mode [`Mode::Diar`] revaluates; the other modes execute every latent for H steps.
 
