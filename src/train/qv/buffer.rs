@@ -2,6 +2,7 @@
 
 use candle_core::{Device, Module, Tensor};
 
+use super::grouped::{CHUNK_ROWS, min_q_grouped_chunked};
 use crate::error::Result;
 use crate::models::{TwinQ, ValueNet};
 use crate::train::batch::take_rows as take;
@@ -63,7 +64,7 @@ impl Buffer {
             None => v.forward(&next)?,
             Some((k, table)) => {
                 let z = take(table, k * self.latent, ids, dev)?.reshape((ids.len(), *k, self.latent))?;
-                target_q.min_q_grouped(&next, &z)?.max(1)?
+                min_q_grouped_chunked(target_q, &next, &z, CHUNK_ROWS)?.max(1)?
             }
         })
     }

@@ -25,6 +25,7 @@
 
 
 mod buffer;
+mod grouped;
 mod latents;
 
 use std::collections::HashMap;
@@ -35,6 +36,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use self::buffer::Buffer;
+use self::grouped::{CHUNK_ROWS, min_q_grouped_chunked};
 use self::latents::{LatentSampler, Pool};
 pub use self::latents::TABLE_PART;
 use super::adam::Adam;
@@ -115,7 +117,7 @@ impl Stage for QvTraining<'_> {
         let pids: Vec<usize> = (0..c.batch).map(|_| rng.random_range(0..self.pool.len)).collect();
         let s_v = take(&self.pool.states, obs, &pids, dev)?;
         let z_v = take(&self.pool.latents, c.num_latents * latent, &pids, dev)?.reshape((c.batch, c.num_latents, latent))?;
-        let q_t = target_q.min_q_grouped(&s_v, &z_v)?.detach();
+        let q_t = min_q_grouped_chunked(&target_q, &s_v, &z_v, CHUNK_ROWS)?.detach();
         let v_s = self.v.forward(&s_v)?;
         let u = q_t.broadcast_sub(&v_s.unsqueeze(1)?)?;
         let loss_v = expectile(&u, c.expectile)?.mean_all()?;
