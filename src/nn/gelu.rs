@@ -5,9 +5,12 @@
 //! polynomial erf the compiler vectorises: `erf(t) ≈ t·P(2t²/C² − 1)` for |t| ≤ C = 3.9 (t is
 //! clamped beyond, where |erf| = 1 to within 3.5e-8), P of degree 14 fitted in float64 by
 //! `scripts/fit_erf.py`; measured max |erf error| 3.2e-7 in f32 over [−8, 8]. The backward pass
-//! uses `GELU'(x) = Φ(x) + x·φ(x)`.
+//! uses `GELU'(x) = Φ(x) + x·φ(x)`. Both loops run compiled for AVX2 where the CPU has it
+//! ([`super::kernel::simd_dispatch`]: 8 lanes, the same arithmetic).
 
 use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor};
+
+use super::kernel::{contiguous_f32, simd_dispatch};
 
 /// Chebyshev-fitted coefficients, highest degree first (see `scripts/fit_erf.py`).
 const ERF_POLY: [f32; 15] = [
@@ -60,14 +63,35 @@ pub(crate) fn gelu_derivative(x: f32) -> f32 {
     phi_cdf(x) + x * INV_SQRT_2PI * super::fastmath::exp(-0.5 * x * x)
 }
 
-fn map_f32(storage: &CpuStorage, layout: &Layout, f: impl Fn(f32) -> f32) -> Result<(CpuStorage, Shape)> {
-    let CpuStorage::F32(data) = storage else {
-        candle_core::bail!("fast gelu supports f32 only")
-    };
-    let Some((start, end)) = layout.contiguous_offsets() else {
-        candle_core::bail!("fast gelu needs a contiguous input")
-    };
-    let out: Vec<f32> = data[start..end].iter().map(|&x| f(x)).collect();
+simd_dispatch! {
+    /// `y[i] = GELU(x[i])`.
+    fn gelu_into => gelu_into_generic(x: &[f32], y: &mut [f32])
+}
+
+#[inline(always)]
+fn gelu_into_generic(x: &[f32], y: &mut [f32]) {
+    for (o, &v) in y.iter_mut().zip(x) {
+        *o = gelu_value(v);
+    }
+}
+
+simd_dispatch! {
+    /// `y[i] = GELU'(x[i])`.
+    fn gelu_derivative_into => gelu_derivative_into_generic(x: &[f32], y: &mut [f32])
+}
+
+#[inline(always)]
+fn gelu_derivative_into_generic(x: &[f32], y: &mut [f32]) {
+    for (o, &v) in y.iter_mut().zip(x) {
+        *o = gelu_derivative(v);
+    }
+}
+
+/// `kernel` over the contiguous f32 elements of `storage`, into a new tensor of the same shape.
+fn map_f32(storage: &CpuStorage, layout: &Layout, kernel: fn(&[f32], &mut [f32])) -> Result<(CpuStorage, Shape)> {
+    let x = contiguous_f32(storage, layout, "fast gelu")?;
+    let mut out = vec![0f32; x.len()];
+    kernel(x, &mut out);
     Ok((CpuStorage::F32(out), layout.shape().clone()))
 }
 
@@ -79,7 +103,7 @@ impl CustomOp1 for GeluErfFast {
     }
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-        map_f32(storage, layout, gelu_value)
+        map_f32(storage, layout, gelu_into)
     }
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
@@ -96,7 +120,7 @@ impl CustomOp1 for GeluErfFastGrad {
     }
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-        map_f32(storage, layout, gelu_derivative)
+        map_f32(storage, layout, gelu_derivative_into)
     }
 }
 
@@ -107,5 +131,36 @@ pub fn gelu_erf(x: &Tensor) -> Result<Tensor> {
         x.contiguous()?.apply_op1(GeluErfFast)
     } else {
         x.gelu_erf()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::{Device, Tensor, Var};
+
+    use super::*;
+
+    /// The fast op against candle's `gelu_erf`, forward and gradient, over [−6, 6] and out to
+    /// ±10, beyond the erf clamp; the dispatched (AVX2 where available) loops equal the generic ones bit for
+    /// bit.
+    #[test]
+    fn fast_gelu_matches_candle_forward_and_backward() {
+        let xs: Vec<f32> = (0..1001).map(|i| -6.0 + 0.012 * i as f32).chain([-10.0, -9.0, 9.0, 10.0]).collect();
+        let x = Var::from_tensor(&Tensor::new(xs.as_slice(), &Device::Cpu).unwrap()).unwrap();
+        let ours = gelu_erf(x.as_tensor()).unwrap();
+        let theirs = x.as_tensor().gelu_erf().unwrap();
+        let g_ours = ours.sum_all().unwrap().backward().unwrap().get(x.as_tensor()).unwrap().to_vec1::<f32>().unwrap();
+        let g_theirs = theirs.sum_all().unwrap().backward().unwrap().get(x.as_tensor()).unwrap().to_vec1::<f32>().unwrap();
+        for (i, (a, b)) in ours.to_vec1::<f32>().unwrap().iter().zip(theirs.to_vec1::<f32>().unwrap()).enumerate() {
+            assert!((a - b).abs() <= 2e-6 + 1e-6 * b.abs(), "GELU({}) = {a}, candle {b}", xs[i]);
+            assert!((g_ours[i] - g_theirs[i]).abs() <= 2e-6, "GELU'({}) = {}, candle {}", xs[i], g_ours[i], g_theirs[i]);
+        }
+        let (mut fast, mut generic) = (vec![0f32; xs.len()], vec![0f32; xs.len()]);
+        gelu_into(&xs, &mut fast);
+        gelu_into_generic(&xs, &mut generic);
+        assert_eq!(fast, generic);
+        gelu_derivative_into(&xs, &mut fast);
+        gelu_derivative_into_generic(&xs, &mut generic);
+        assert_eq!(fast, generic);
     }
 }
