@@ -25,7 +25,6 @@ mod sampler;
 use candle_core::{DType, Device};
 use rayon::prelude::*;
 
-use crate::diffusion::{NoiseSource, SamplerConfig, Schedule};
 use crate::error::{Error, Result};
 use crate::models::{Denoiser, TwinQ};
 
@@ -44,23 +43,6 @@ impl FusedNetworks {
             return Ok(None);
         }
         Ok(Some(Self { denoiser: denoiser::FusedDenoiser::new(den)?, q: q::FusedTwinQ::new(q)? }))
-    }
-
-    /// Draws `n` latents for each of the `k` states, as [`crate::diffusion::sample_latents`]
-    /// does (same noise draws, same updates).
-    ///
-    /// # Shapes
-    /// `states`: (k, obs) row-major → (k·n, latent) row-major.
-    pub fn sample<N: NoiseSource>(
-        &self,
-        schedule: &Schedule,
-        sampler: &SamplerConfig,
-        states: &[f32],
-        n: usize,
-        guidance: f64,
-        noise: &mut [N],
-    ) -> Result<Vec<f32>> {
-        self.sample_latents(schedule, sampler, states, n, guidance, noise)
     }
 
     /// The (in, out) shape of every GEMM one latent row goes through in a re-plan of

@@ -28,9 +28,12 @@ struct Update {
 }
 
 impl FusedNetworks {
-    /// Draws `n` latents for each of the `k` states (k, obs): (k·n, latent) row-major.
-    /// The arguments and results are those of [`crate::diffusion::sample_latents`].
-    pub(crate) fn sample_latents<N: NoiseSource>(
+    /// Draws `n` latents for each of the `k` states, as [`crate::diffusion::sample_latents`]
+    /// does (same arguments, same noise draws, same updates).
+    ///
+    /// # Shapes
+    /// `states`: (k, obs) row-major → (k·n, latent) row-major.
+    pub fn sample<N: NoiseSource>(
         &self,
         schedule: &Schedule,
         sampler: &SamplerConfig,
