@@ -27,16 +27,15 @@
 //! [`Episode::plan_cost_rows`]: diar::planner::Episode::plan_cost_rows
 
 use std::collections::{HashSet, VecDeque};
-use std::sync::{Arc, TryLockError};
+use std::sync::Arc;
 use std::time::Instant;
 
-use diar::planner::Mode;
 use tracing::Span;
 
 use super::backend::{self, StepRef};
 use super::lanes::Lanes;
 use super::queue::{ActItem, ActReply, Job, PlanJob, Queue, Queued};
-use crate::episodes::StepOutcome;
+use crate::episodes::{StepOutcome, try_lock};
 use crate::metrics::Metrics;
 use crate::status::ServeError;
 
@@ -230,16 +229,12 @@ impl<'a> Scheduler<'a> {
                     continue;
                 }
                 // Another worker may be deciding this episode: leave it for the next pass.
-                let core = match item.entry.core.try_lock() {
-                    Ok(core) => core,
-                    Err(TryLockError::Poisoned(p)) => p.into_inner(),
-                    Err(TryLockError::WouldBlock) => continue,
-                };
+                let Some(core) = try_lock(&item.entry.core) else { continue };
                 if !core.computes(item.step) {
                     plain.push((j, i));
                 } else if core.episode.scheduled_replan().is_some() || a.foreseen[i] == Some(true) {
                     replan.push(((j, i), core.episode.plan_cost_rows()));
-                } else if core.episode.options().mode == Mode::Diar && a.foreseen[i].is_none() {
+                } else if core.may_revaluate(item.step) && a.foreseen[i].is_none() {
                     unsure.push(((j, i), core.episode.plan_cost_rows()));
                 } else {
                     plain.push((j, i));
@@ -272,44 +267,41 @@ impl<'a> Scheduler<'a> {
             return None;
         }
         let item = &self.acts[j].items[i];
-        let core = match item.entry.core.try_lock() {
-            Ok(core) => core,
-            Err(TryLockError::Poisoned(p)) => p.into_inner(),
-            Err(TryLockError::WouldBlock) => return None,
-        };
-        let unsure = core.computes(item.step)
-            && core.episode.scheduled_replan().is_none()
-            && core.episode.options().mode == Mode::Diar;
-        unsure.then_some((j, i))
+        try_lock(&item.entry.core)?.may_revaluate(item.step).then_some((j, i))
     }
 
     /// For each of `steps`: whether Adaptive Revaluation will make it re-plan, from V(s_now)
     /// evaluated in one pass per planner. False when that cannot be told (a bad observation, a
     /// failed pass, an episode another worker took meanwhile).
     fn revaluations_due(&self, steps: &[(Slot, usize)]) -> Vec<bool> {
-        let item = |&((j, i), _): &(Slot, usize)| &self.acts[j].items[i];
+        let slots: Vec<Slot> = steps.iter().map(|&(slot, _)| slot).collect();
+        let item = |k: usize| {
+            let (j, i) = slots[k];
+            &self.acts[j].items[i]
+        };
         let mut due = vec![false; steps.len()];
-        let mut done = vec![false; steps.len()];
-        for k in 0..steps.len() {
-            if done[k] {
-                continue;
-            }
-            let planner = &item(&steps[k]).entry.model.planner;
-            let group: Vec<usize> =
-                (k..steps.len()).filter(|&g| !done[g] && Arc::ptr_eq(&item(&steps[g]).entry.model.planner, planner)).collect();
-            let observations: Vec<&[f32]> = group.iter().map(|&g| item(&steps[g]).observation.as_slice()).collect();
-            let values = backend::values_now(planner, &observations);
-            for (&g, v) in group.iter().zip(values) {
-                done[g] = true;
-                let Some(v) = v else { continue };
-                due[g] = match item(&steps[g]).entry.core.try_lock() {
-                    Ok(core) => core.episode.revaluation_due(Some(v)),
-                    Err(TryLockError::Poisoned(p)) => p.into_inner().episode.revaluation_due(Some(v)),
-                    Err(TryLockError::WouldBlock) => false,
-                };
+        for group in self.by_planner(&slots) {
+            let observations: Vec<&[f32]> = group.iter().map(|&k| item(k).observation.as_slice()).collect();
+            let values = backend::values_now(&item(group[0]).entry.model.planner, &observations);
+            for (&k, v) in group.iter().zip(values) {
+                due[k] = v.is_some_and(|v| try_lock(&item(k).entry.core).is_some_and(|core| core.episode.revaluation_due(Some(v))));
             }
         }
         due
+    }
+
+    /// The positions in `slots` grouped by the planner (model version) of their episode, each
+    /// group in the order given.
+    fn by_planner(&self, slots: &[Slot]) -> Vec<Vec<usize>> {
+        let planner_of = |&(j, i): &Slot| Arc::as_ptr(&self.acts[j].items[i].entry.model.planner);
+        let mut groups: Vec<Vec<usize>> = Vec::new();
+        for (k, slot) in slots.iter().enumerate() {
+            match groups.iter().position(|g| planner_of(&slots[g[0]]) == planner_of(slot)) {
+                Some(g) => groups[g].push(k),
+                None => groups.push(vec![k]),
+            }
+        }
+        groups
     }
 
     /// Decides `slots`: grouped by planner, in forward passes of at most `max_batch` steps.
@@ -319,14 +311,7 @@ impl<'a> Scheduler<'a> {
             span.follows_from(self.acts[j].span.id());
         }
         let _enter = span.enter();
-        let planner_of = |&(j, i): &Slot| Arc::as_ptr(&self.acts[j].items[i].entry.model.planner);
-        let mut groups: Vec<Vec<Slot>> = Vec::new();
-        for slot in slots {
-            match groups.iter().position(|g| planner_of(&g[0]) == planner_of(slot)) {
-                Some(k) => groups[k].push(*slot),
-                None => groups.push(vec![*slot]),
-            }
-        }
+        let groups: Vec<Vec<Slot>> = self.by_planner(slots).into_iter().map(|g| g.into_iter().map(|k| slots[k]).collect()).collect();
         for chunk in groups.iter().flat_map(|g| g.chunks(self.limits.max_batch)) {
             let steps: Vec<StepRef<'_>> = chunk
                 .iter()
