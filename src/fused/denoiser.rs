@@ -205,7 +205,7 @@ impl FusedDenoiser {
             x = self.resize(&self.up_proj[i], &x, rows, Some(&skips[i]));
             x = self.block(levels + i, &x, rows, group, cond, step);
         }
-        super::dense::add(&mut x, &x_in);
+        super::rows::add_to(&mut x, &x_in);
         let x = self.block(self.blocks.len() - 1, &x, rows, group, cond, step);
         self.output.forward(&x, rows)
     }

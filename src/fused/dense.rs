@@ -4,6 +4,7 @@
 //! each GEMM, in the same pass as the LayerNorm and the activation.
 
 use candle_core::{DType, Result, Tensor};
+use super::rows::{Epilogue, RowAdd};
 use crate::nn::Linear;
 use crate::nn::kernel::{self, Mat};
 
@@ -65,17 +66,7 @@ impl Dense {
     pub fn forward(&self, x: &[f32], rows: usize) -> Vec<f32> {
         let mut y = vec![0.0; rows * self.output];
         self.matmul(x, rows, &mut y);
-        for row in y.chunks_exact_mut(self.output) {
-            add(row, &self.bias);
-        }
+        Epilogue::NONE.apply_rows(&mut y, self.output, RowAdd::Same(&self.bias), None);
         y
-    }
-}
-
-/// `row += v`.
-#[inline]
-pub(crate) fn add(row: &mut [f32], v: &[f32]) {
-    for (r, &b) in row.iter_mut().zip(v) {
-        *r += b;
     }
 }

@@ -53,6 +53,9 @@ pub(crate) struct Epilogue<'a> {
 }
 
 impl Epilogue<'_> {
+    /// Only the add: no LayerNorm, FiLM or activation.
+    pub const NONE: Epilogue<'static> = Epilogue { norm: None, film: None, act: None };
+
     /// Applies the chain to every row of `out` (rows, width) in place; `residual`, when given, is
     /// (rows, width) too. Runs the AVX2 + FMA build of the loop where the CPU has them.
     pub fn apply_rows(&self, out: &mut [f32], width: usize, add: RowAdd<'_>, residual: Option<&[f32]>) {
@@ -100,8 +103,9 @@ impl Epilogue<'_> {
     }
 }
 
+/// `row += v`.
 #[inline(always)]
-fn add_to(row: &mut [f32], v: &[f32]) {
+pub(crate) fn add_to(row: &mut [f32], v: &[f32]) {
     for (x, &b) in row.iter_mut().zip(v) {
         *x += b;
     }
