@@ -13,24 +13,17 @@ grouped forwards; ``--batch 500`` and ``--ddim-steps 10`` are the sizes of ``car
 core`` (benches/core.rs), to compare against it.
 """
 import argparse
-import statistics
-import time
 
 import torch
 
 from diar_sim.torch_models.config import add_config_args, configs_from_args
 from diar_sim.torch_models.networks import Denoiser
+from diar_sim.torch_models.timing import timed
 
 
 def bench(f, reps):
     """Median milliseconds of ``reps`` calls of ``f`` after one warm-up call."""
-    f()
-    ts = []
-    for _ in range(reps):
-        t = time.perf_counter()
-        f()
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts) * 1e3
+    return timed(f, reps)["p50"]
 
 
 def time_denoiser(cfg, batch, ddim_steps, reps):

@@ -22,9 +22,7 @@ Prints one JSON object of medians (ms) and p99s. Needs torch and numpy (not CI d
 import argparse
 import json
 import os
-import statistics
 import sys
-import time
 
 
 def parse():
@@ -50,17 +48,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "client", "pyth
 from diar_sim.torch_models.blocks import sinusoidal_embedding  # noqa: E402
 from diar_sim.torch_models.networks import Denoiser, TwinQ  # noqa: E402
 from diar_sim.torch_models.safetensors import read_safetensors  # noqa: E402
-
-
-def timed(f, reps):
-    f()
-    ts = []
-    for _ in range(reps):
-        t = time.perf_counter()
-        f()
-        ts.append((time.perf_counter() - t) * 1e3)
-    ts.sort()
-    return {"p50": statistics.median(ts), "p99": ts[min(len(ts) - 1, round((len(ts) - 1) * 0.99))]}
+from diar_sim.torch_models.timing import timed  # noqa: E402
 
 
 def load(net, path):
