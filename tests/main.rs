@@ -5,10 +5,13 @@
 //! * `models`: shapes, seeded determinism, every parameter trains, classifier-free guidance.
 //! * `sampler`: batching invariance and seeded determinism of latent sampling.
 //! * `bundle`: save → load round trip and each corrupt-bundle error.
+//! * `baseline`: the action-level bundle kind, IQL and TD3+BC on tiny data, served over gRPC.
+//! * `q_ascent`: the Q-guided candidate refinement option.
 //! * `fused`: the fused CPU planner path against the candle networks.
 
 mod common;
 
+mod baseline;
 mod bundle;
 mod data;
 mod decisions;
@@ -18,5 +21,6 @@ mod grpc;
 mod models;
 mod np_parity;
 mod planner;
+mod q_ascent;
 mod sampler;
 mod train;

@@ -72,6 +72,7 @@ fn options(mode: Mode) -> EpisodeOptions {
         guidance_weight: 0.0,
         mode,
         revaluation: RevaluationOptions::default(),
+        q_ascent: Default::default(),
     }
 }
 

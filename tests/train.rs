@@ -66,7 +66,7 @@ fn prioritized_replay_samples_in_proportion_and_weights_correct_it() {
 }
 
 /// A point mass on a line moving toward x = 1 with noisy actions; reward 1 within 0.1 of it.
-fn tiny_dataset() -> Dataset {
+pub(crate) fn tiny_dataset() -> Dataset {
     let n = 1500;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
     let (mut obs, mut act, mut rew) = (Vec::new(), Vec::new(), Vec::new());

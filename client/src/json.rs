@@ -11,7 +11,7 @@ pub fn options(o: &pb::EpisodeOptions) -> Value {
         ($($f:ident),*) => { $( if let Some(v) = &o.$f { m.insert(stringify!($f).into(), json!(v)); } )* };
     }
     put!(num_samples, sampler, sampler_steps, mode, guidance_weight, eta, extra_steps, revaluation_margin, max_resamples,
-         check_after_plan, min_steps_between, reuse_steps);
+         check_after_plan, min_steps_between, reuse_steps, q_ascent_steps, q_ascent_step);
     Value::Object(m)
 }
 
@@ -22,7 +22,7 @@ pub fn model(m: &pb::ModelInfo) -> Value {
         "latent_dim": m.latent_dim, "action_low": m.action_low, "action_high": m.action_high,
         "defaults": m.defaults.as_ref().map(options), "diffusion_steps": m.diffusion_steps, "is_default": m.is_default,
         "random_weights": m.random_weights, "dataset": m.dataset, "manifest_sha256": m.manifest_sha256,
-        "loaded_at_unix_ms": m.loaded_at_unix_ms,
+        "loaded_at_unix_ms": m.loaded_at_unix_ms, "kind": m.kind, "algorithm": m.algorithm,
     })
 }
 

@@ -244,6 +244,12 @@ struct EpisodeArgs {
     /// instead of sampling (0: never, the paper's rule).
     #[arg(long)]
     reuse_steps: Option<u32>,
+    /// Q-guided refinement: gradient-ascent steps on min(Q1, Q2) per sampled latent (0: off).
+    #[arg(long)]
+    q_ascent_steps: Option<u32>,
+    /// Length of each Q-ascent step, in latent units.
+    #[arg(long)]
+    q_ascent_step: Option<f64>,
 }
 
 impl EpisodeArgs {
@@ -261,6 +267,8 @@ impl EpisodeArgs {
             check_after_plan: self.check_after_plan,
             min_steps_between: self.min_steps_between,
             reuse_steps: self.reuse_steps,
+            q_ascent_steps: self.q_ascent_steps,
+            q_ascent_step: self.q_ascent_step,
         }
     }
 

@@ -28,7 +28,7 @@ fn micros(d: Duration) -> u64 {
 
 /// `ModelInfo` of a loaded model.
 pub fn model_info(m: &LoadedModel, is_default: bool) -> pb::ModelInfo {
-    let man = m.manifest();
+    let man = m.card();
     pb::ModelInfo {
         name: m.name.clone(),
         version: m.version.clone(),
@@ -42,8 +42,10 @@ pub fn model_info(m: &LoadedModel, is_default: bool) -> pb::ModelInfo {
         diffusion_steps: m.planner.schedule().steps() as u32,
         is_default,
         random_weights: m.random_weights,
-        dataset: man.dataset.name.clone(),
+        dataset: man.dataset.clone(),
         manifest_sha256: m.manifest_sha256.clone(),
+        kind: man.kind.into(),
+        algorithm: man.algorithm.clone(),
         loaded_at_unix_ms: m
             .loaded_at
             .duration_since(SystemTime::UNIX_EPOCH)
@@ -99,6 +101,8 @@ pub fn options_to_pb(o: &EpisodeOptions, schedule: &Schedule) -> pb::EpisodeOpti
         check_after_plan: Some(o.revaluation.check_after_plan),
         min_steps_between: Some(o.revaluation.min_steps_between as u32),
         reuse_steps: Some(o.revaluation.reuse_steps),
+        q_ascent_steps: Some(o.q_ascent.steps),
+        q_ascent_step: Some(o.q_ascent.step_size),
     }
 }
 

@@ -14,8 +14,8 @@ use std::sync::{Arc, RwLock};
 use std::time::{Instant, SystemTime};
 
 use candle_core::Device;
-use diar::bundle::{Bundle, MANIFEST_FILE, Manifest, sha256_hex};
-use diar::planner::Planner;
+use diar::bundle::{MANIFEST_FILE, sha256_hex};
+use diar::planner::{ModelCard, Planner, Policy};
 
 use crate::metrics::Metrics;
 use crate::status::ServeError;
@@ -33,6 +33,8 @@ pub struct LoadedModel {
     pub manifest_sha256: String,
     /// The planner over the bundle's networks.
     pub planner: Arc<Planner>,
+    /// What the bundle is: kind, algorithm, dims, normalisation, bounds.
+    pub card: ModelCard,
     /// The manifest lists untrained (seeded-random) networks.
     pub random_weights: bool,
     /// Load time.
@@ -40,9 +42,9 @@ pub struct LoadedModel {
 }
 
 impl LoadedModel {
-    /// The verified manifest.
-    pub fn manifest(&self) -> &Manifest {
-        &self.planner.networks().manifest
+    /// The bundle's card (from its verified manifest).
+    pub fn card(&self) -> &ModelCard {
+        &self.card
     }
 }
 
@@ -322,28 +324,29 @@ fn scan(
 pub fn load_model(dir: &Path, warmup: bool, device: &Device) -> Result<LoadedModel, String> {
     let manifest_bytes =
         std::fs::read(dir.join(MANIFEST_FILE)).map_err(|e| format!("{}: {e}", dir.join(MANIFEST_FILE).display()))?;
-    let bundle = Bundle::load(dir, device).map_err(|e| e.to_string())?;
-    let random_weights = bundle.manifest.has_untrained_networks();
-    let planner = Arc::new(Planner::from_bundle(bundle).map_err(|e| format!("{}: {e}", dir.display()))?);
+    let policy = Policy::load(dir, device).map_err(|e| e.to_string())?;
+    let card = policy.card();
+    let random_weights = card.random_weights;
+    let planner = Arc::new(Planner::from_policy(policy).map_err(|e| format!("{}: {e}", dir.display()))?);
     if warmup {
         warm_up(&planner).map_err(|e| format!("{}: warm-up failed: {e}", dir.display()))?;
     }
-    let m = &planner.networks().manifest;
     Ok(LoadedModel {
-        name: m.name.clone(),
-        version: m.version.clone(),
+        name: card.name.clone(),
+        version: card.version.clone(),
         dir: dir.to_path_buf(),
         manifest_sha256: sha256_hex(&manifest_bytes),
         random_weights,
         loaded_at: SystemTime::now(),
         planner,
+        card,
     })
 }
 
 /// Two steps of an episode (one plan, one plain step) and one stateless plan from the mean
 /// observation, so the first real call pays no first-use costs.
 fn warm_up(planner: &Arc<Planner>) -> diar::Result<()> {
-    let obs = planner.networks().manifest.normalization.obs_mean.clone();
+    let obs = planner.networks().card().normalization.obs_mean;
     let mut episode = planner.start_episode(planner.defaults().clone(), 0)?;
     episode.act(&obs)?;
     episode.act(&obs)?;

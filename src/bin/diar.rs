@@ -1,11 +1,13 @@
 //! `diar`: train DIAR models and inspect bundles.
 //!
 //! ```text
-//! diar train {vae|diffusion|qv|all} --dataset FILE.hdf5 --out RUN_DIR [--preset paper|cpu]
+//! diar train {vae|diffusion|qv|all|iql|td3bc} --dataset FILE.hdf5 --out RUN_DIR [--preset paper|cpu]
 //!            [--config train.toml] [--resume] [--seed S] [--device cpu|cuda[:N]]
 //!            [--KEY VALUE]... [--set KEY=VALUE]...
 //! diar config [--preset P] [--config train.toml] [--KEY VALUE]... [--set ...] [--format json|toml]
 //!                                               print the resolved, checked configuration (JSON)
+//!                                               (`iql` and `td3bc` train the action-level
+//!                                               baselines, keys `baseline.*`, into an action bundle)
 //! diar plot RUN_DIR                             redraw RUN_DIR/plots/<stage>.png from the metrics logs
 //! diar inspect BUNDLE_DIR [--device ...]        verify a bundle and print its manifest summary
 //! ```
@@ -18,6 +20,7 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use clap::{Arg, ArgMatches, CommandFactory, FromArgMatches, Parser, Subcommand, ValueEnum};
 use diar::DeviceChoice;
+use diar::train::config::BaselineAlgorithm;
 use diar::train::{Progress, Stages, TrainConfig, TrainOptions};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -34,6 +37,10 @@ enum StageArg {
     Diffusion,
     Qv,
     All,
+    /// The IQL baseline (action level; `baseline.*` keys).
+    Iql,
+    /// The TD3+BC baseline (action level; `baseline.*` keys).
+    Td3bc,
 }
 
 #[derive(clap::Args)]
@@ -256,11 +263,17 @@ fn main() -> Result<()> {
                 StageArg::Vae => Stages::Vae,
                 StageArg::Diffusion => Stages::Diffusion,
                 StageArg::Qv => Stages::Qv,
-                StageArg::All => Stages::All,
+                StageArg::All | StageArg::Iql | StageArg::Td3bc => Stages::All,
             };
             let opts = TrainOptions::new(&out).dataset_name(&stem).stages(stages).resume(resume).device(device);
-            let manifest = diar::train::train(&config, &data, &opts, &mut Bars { bar: None })?;
-            eprintln!("bundle written: {} ({})", out.join("bundle").display(), manifest.provenance.notes);
+            let notes = match stage {
+                StageArg::Iql | StageArg::Td3bc => {
+                    config.baseline.algorithm = if matches!(stage, StageArg::Iql) { BaselineAlgorithm::Iql } else { BaselineAlgorithm::Td3bc };
+                    diar::train::train_baseline(&config, &data, &opts, &mut Bars { bar: None })?.provenance.notes
+                }
+                _ => diar::train::train(&config, &data, &opts, &mut Bars { bar: None })?.provenance.notes,
+            };
+            eprintln!("bundle written: {} ({notes})", out.join("bundle").display());
         }
         Command::Config { cfg, format } => {
             let config = resolve(&cfg)?;
@@ -285,12 +298,16 @@ fn main() -> Result<()> {
             }
         }
         Command::Inspect { bundle, device } => {
-            let b = diar::Bundle::load(&bundle, &device.device.open()?)?;
-            let m = &b.manifest;
-            println!("{} {} — obs {}, act {}, H {}, latent {}, T {}", m.name, m.version, m.obs_dim, m.act_dim, m.horizon, m.latent_dim, m.diffusion.steps);
-            println!("dataset: {} ({} transitions)", m.dataset.name, m.dataset.transitions);
-            println!("provenance: {}", m.provenance.notes);
-            if m.name.is_empty() {
+            let policy = diar::planner::Policy::load(&bundle, &device.device.open()?)?;
+            let c = policy.card();
+            println!("{} {} — {} ({}), obs {}, act {}, H {}, latent {}", c.name, c.version, c.kind, c.algorithm, c.obs_dim, c.act_dim, c.horizon, c.latent_dim);
+            let (transitions, notes) = match &policy {
+                diar::planner::Policy::Skills(b) => (b.manifest.dataset.transitions, b.manifest.provenance.notes.clone()),
+                diar::planner::Policy::Action(b) => (b.manifest.dataset.transitions, b.manifest.provenance.notes.clone()),
+            };
+            println!("dataset: {} ({transitions} transitions)", c.dataset);
+            println!("provenance: {notes}");
+            if c.name.is_empty() {
                 bail!("bundle has no name");
             }
         }

@@ -41,20 +41,26 @@ pub struct Bundle {
     pub fused: Option<FusedNetworks>,
 }
 
+/// The path and bytes of `dir/manifest.json`, refused above [`MAX_MANIFEST_BYTES`].
+pub(super) fn read_manifest_bytes(dir: &Path) -> Result<(PathBuf, Vec<u8>), BundleError> {
+    let path = dir.join(MANIFEST_FILE);
+    let io = |source| BundleError::Io { path: path.clone(), source };
+    let meta = std::fs::metadata(&path).map_err(io)?;
+    if meta.len() > MAX_MANIFEST_BYTES {
+        return Err(BundleError::Invalid {
+            path: path.clone(),
+            field: "<file>".into(),
+            reason: format!("manifest is {} bytes, the limit is {MAX_MANIFEST_BYTES}", meta.len()),
+        });
+    }
+    let text = std::fs::read(&path).map_err(io)?;
+    Ok((path, text))
+}
+
 impl Bundle {
     /// Reads and validates `dir/manifest.json` without loading any weights.
     pub fn read_manifest(dir: &Path) -> Result<Manifest, BundleError> {
-        let path = dir.join(MANIFEST_FILE);
-        let io = |source| BundleError::Io { path: path.clone(), source };
-        let meta = std::fs::metadata(&path).map_err(io)?;
-        if meta.len() > MAX_MANIFEST_BYTES {
-            return Err(BundleError::Invalid {
-                path: path.clone(),
-                field: "<file>".into(),
-                reason: format!("manifest is {} bytes, the limit is {MAX_MANIFEST_BYTES}", meta.len()),
-            });
-        }
-        let text = std::fs::read(&path).map_err(io)?;
+        let (path, text) = read_manifest_bytes(dir)?;
         let mut manifest: Manifest =
             serde_json::from_slice(&text).map_err(|source| BundleError::Manifest { path: path.clone(), source })?;
         manifest.upgrade();

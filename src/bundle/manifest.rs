@@ -5,7 +5,9 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::diffusion::{SamplerConfig, ScheduleConfig};
+use super::checks::{self, invalid};
 use crate::error::BundleError;
+use crate::planner::QAscent;
 use crate::models::{DenoiserConfig, AuxDenoiserConfig, QConfig, SkillConfig, ValueConfig};
 
 /// The manifest format this build writes.
@@ -72,11 +74,14 @@ pub struct PlannerDefaults {
     pub sampler: SamplerConfig,
     /// Classifier-free guidance weight.
     pub guidance_weight: f64,
+    /// Q-guided latent refinement ([`crate::planner::QAscent`]; off unless the manifest sets it).
+    #[serde(skip_serializing_if = "QAscent::is_off")]
+    pub q_ascent: QAscent,
 }
 
 impl Default for PlannerDefaults {
     fn default() -> Self {
-        Self { num_samples: 500, sampler: SamplerConfig::default(), guidance_weight: 0.0 }
+        Self { num_samples: 500, sampler: SamplerConfig::default(), guidance_weight: 0.0, q_ascent: QAscent::default() }
     }
 }
 
@@ -184,23 +189,6 @@ pub const MAX_CONFIG_SIZE: u64 = 1 << 16;
 /// Longest list a network config may hold (e.g. the denoiser's widths).
 pub const MAX_CONFIG_LIST: usize = 64;
 
-/// The first value of a network config beyond [`MAX_CONFIG_SIZE`] / [`MAX_CONFIG_LIST`], as
-/// (`.key` path, reason). Bounding them keeps a hostile manifest from making network
-/// construction loop or allocate without end before the weight files are compared with it.
-fn oversized(v: &serde_json::Value, at: &str) -> Option<(String, String)> {
-    match v {
-        serde_json::Value::Number(n) if n.as_u64().is_some_and(|n| n > MAX_CONFIG_SIZE) => {
-            Some((at.to_string(), format!("must be at most {MAX_CONFIG_SIZE}, got {n}")))
-        }
-        serde_json::Value::Array(a) if a.len() > MAX_CONFIG_LIST => {
-            Some((at.to_string(), format!("lists at most {MAX_CONFIG_LIST} entries, got {}", a.len())))
-        }
-        serde_json::Value::Array(a) => a.iter().enumerate().find_map(|(i, x)| oversized(x, &format!("{at}[{i}]"))),
-        serde_json::Value::Object(m) => m.iter().find_map(|(k, x)| oversized(x, &format!("{at}.{k}"))),
-        _ => None,
-    }
-}
-
 impl Manifest {
     /// Brings a manifest of an older readable format up to [`FORMAT_VERSION`] in memory. Format 1
     /// had no `untrained_networks`: a bundle written by the random-bundle tool (its `created_by`
@@ -235,26 +223,12 @@ impl Manifest {
         if let Some(p) = &n.aux_denoiser {
             hashes.push(("networks.aux_denoiser.sha256", &p.sha256));
         }
-        for (field, h) in hashes {
-            if h.len() != 64 || !h.chars().all(|c| c.is_ascii_hexdigit()) {
-                return Err(BundleError::Invalid {
-                    path: path.to_path_buf(),
-                    field: field.into(),
-                    reason: format!("must be a 64-digit hex SHA-256, got {h:?}"),
-                });
-            }
-        }
-        Ok(())
+        checks::hashes(path, &hashes)
     }
 
     /// Checks everything [`Manifest::validate`] does except the presence of hashes (used before
     /// the weights are written).
     pub fn validate_structure(&self, path: &Path) -> Result<(), BundleError> {
-        let bad = |field: &str, reason: String| BundleError::Invalid {
-            path: path.to_path_buf(),
-            field: field.to_string(),
-            reason,
-        };
         if self.format_version != FORMAT_VERSION {
             return Err(BundleError::UnsupportedFormat {
                 path: path.to_path_buf(),
@@ -263,21 +237,12 @@ impl Manifest {
             });
         }
         if let Some(n) = self.untrained_networks.iter().find(|n| !NETWORK_NAMES.contains(&n.as_str())) {
-            return Err(bad("untrained_networks", format!("unknown network {n:?} (one of {NETWORK_NAMES:?})")));
+            return Err(invalid(path, "untrained_networks", format!("unknown network {n:?} (one of {NETWORK_NAMES:?})")));
         }
-        if self.name.is_empty()
-            || self.name.len() > 128
-            || !self.name.chars().all(|c| c.is_ascii_alphanumeric() || "._-".contains(c))
-        {
-            return Err(bad("name", format!("must match [A-Za-z0-9._-]{{1,128}}, got {:?}", self.name)));
-        }
-        for (field, v) in [("obs_dim", self.obs_dim), ("act_dim", self.act_dim), ("horizon", self.horizon), ("latent_dim", self.latent_dim)] {
-            if v == 0 || v > 4096 {
-                return Err(bad(field, format!("must be in 1..=4096, got {v}")));
-            }
-        }
+        checks::name(path, &self.name)?;
+        checks::dims(path, &[("obs_dim", self.obs_dim), ("act_dim", self.act_dim), ("horizon", self.horizon), ("latent_dim", self.latent_dim)])?;
         let n = &self.networks;
-        let checks: [(&str, usize, usize); 9] = [
+        checks::agree(path, &[
             ("networks.skill.config.obs_dim", n.skill.config.obs_dim, self.obs_dim),
             ("networks.skill.config.act_dim", n.skill.config.act_dim, self.act_dim),
             ("networks.skill.config.latent_dim", n.skill.config.latent_dim, self.latent_dim),
@@ -287,12 +252,7 @@ impl Manifest {
             ("networks.q.config.obs_dim", n.q.config.obs_dim, self.obs_dim),
             ("networks.q.config.latent_dim", n.q.config.latent_dim, self.latent_dim),
             ("networks.value.config.obs_dim", n.value.config.obs_dim, self.obs_dim),
-        ];
-        for (field, got, want) in checks {
-            if got != want {
-                return Err(bad(field, format!("is {got}, the manifest says {want}")));
-            }
-        }
+        ])?;
         let mut configs = vec![
             ("networks.skill.config", serde_json::to_value(&n.skill.config)),
             ("networks.denoiser.config", serde_json::to_value(&n.denoiser.config)),
@@ -302,15 +262,10 @@ impl Manifest {
         if let Some(p) = &n.aux_denoiser {
             configs.push(("networks.aux_denoiser.config", serde_json::to_value(&p.config)));
         }
-        for (field, cfg) in configs {
-            let cfg = cfg.map_err(|e| bad(field, e.to_string()))?;
-            if let Some((key, reason)) = oversized(&cfg, "") {
-                return Err(bad(&format!("{field}{key}"), reason));
-            }
-        }
+        checks::config_sizes(path, configs)?;
         if let Some(p) = &n.aux_denoiser {
             if p.config.obs_dim != self.obs_dim || p.config.latent_dim != self.latent_dim {
-                return Err(bad("networks.aux_denoiser.config", "obs_dim/latent_dim disagree with the manifest".into()));
+                return Err(invalid(path, "networks.aux_denoiser.config", "obs_dim/latent_dim disagree with the manifest".into()));
             }
         }
         let mut files = vec![
@@ -322,49 +277,16 @@ impl Manifest {
         if let Some(p) = &n.aux_denoiser {
             files.push(("networks.aux_denoiser.file", &p.file));
         }
-        for (i, (field, file)) in files.iter().enumerate() {
-            let plain = !file.is_empty()
-                && !file.starts_with('.')
-                && file.chars().all(|c| c.is_ascii_alphanumeric() || "._-".contains(c));
-            if !plain {
-                return Err(bad(field, format!("must be a plain file name, got {file:?}")));
-            }
-            if files[..i].iter().any(|(_, f)| f == file) {
-                return Err(bad(field, format!("{file:?} is used by two networks")));
-            }
-        }
+        checks::files(path, &files)?;
         if self.diffusion.steps < 2 || self.diffusion.steps > 10_000 {
-            return Err(bad("diffusion.steps", format!("must be in 2..=10000, got {}", self.diffusion.steps)));
+            return Err(invalid(path, "diffusion.steps", format!("must be in 2..=10000, got {}", self.diffusion.steps)));
         }
-        let norm = &self.normalization;
-        for (field, v, len) in [
-            ("normalization.obs_mean", &norm.obs_mean, self.obs_dim),
-            ("normalization.obs_std", &norm.obs_std, self.obs_dim),
-            ("normalization.act_mean", &norm.act_mean, self.act_dim),
-            ("normalization.act_std", &norm.act_std, self.act_dim),
-            ("action_low", &self.action_low, self.act_dim),
-            ("action_high", &self.action_high, self.act_dim),
-        ] {
-            if v.len() != len {
-                return Err(bad(field, format!("has length {}, expected {len}", v.len())));
-            }
-            if v.iter().any(|x| !x.is_finite()) {
-                return Err(bad(field, "holds a non-finite value".into()));
-            }
-        }
-        for (field, v) in [("normalization.obs_std", &norm.obs_std), ("normalization.act_std", &norm.act_std)] {
-            if v.iter().any(|&x| x <= 0.0) {
-                return Err(bad(field, "must be strictly positive".into()));
-            }
-        }
-        if self.action_low.iter().zip(&self.action_high).any(|(l, h)| l >= h) {
-            return Err(bad("action_low", "every lower bound must be below its upper bound".into()));
-        }
+        checks::normalization(path, &self.normalization, &self.action_low, &self.action_high, self.obs_dim, self.act_dim)?;
         if self.planner.num_samples == 0 || self.planner.num_samples > 100_000 {
-            return Err(bad("planner.num_samples", format!("must be in 1..=100000, got {}", self.planner.num_samples)));
+            return Err(invalid(path, "planner.num_samples", format!("must be in 1..=100000, got {}", self.planner.num_samples)));
         }
         if !self.planner.guidance_weight.is_finite() {
-            return Err(bad("planner.guidance_weight", "must be finite".into()));
+            return Err(invalid(path, "planner.guidance_weight", "must be finite".into()));
         }
         Ok(())
     }

@@ -12,10 +12,15 @@
 //!   aux_denoiser.safetensors  (optional) the VAE's auxiliary transformer denoiser, training only
 //! ```
 //!
+//! The action-level baselines (IQL, TD3+BC) have their own kind, [`ActionBundle`] (`"kind":
+//! "action"` in the manifest); [`BundleKind::of`] tells the two apart.
+//!
 //! [`Bundle::load`] verifies everything before building any network: the manifest's schema and
 //! internal consistency, every file's hash, and every tensor's name, shape, dtype and finiteness
 //! against what the configured networks need. Each failure is a specific [`BundleError`].
 
+mod action;
+mod checks;
 mod hash;
 mod load;
 mod manifest;
@@ -23,6 +28,10 @@ pub mod random;
 mod save;
 mod verify;
 
+pub use action::{
+    ACTION_FORMAT_VERSION, ACTION_KIND, ACTION_NETWORK_NAMES, ActionBundle, ActionDefaults, ActionManifest, ActionNetworks,
+    ActionWeights, BundleKind, save_action_bundle,
+};
 pub use hash::sha256_hex;
 pub use load::Bundle;
 pub use manifest::{

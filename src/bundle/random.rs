@@ -5,11 +5,15 @@ use std::path::Path;
 use candle_core::Device;
 
 use super::manifest::{FORMAT_VERSION, Manifest, NetworkEntry, Networks, Normalization, PlannerDefaults, Provenance};
+use super::action::{
+    ACTION_FORMAT_VERSION, ACTION_KIND, ACTION_NETWORK_NAMES, ActionDefaults, ActionManifest, ActionNetworks, ActionWeights,
+    save_action_bundle,
+};
 use super::save::{BundleWeights, save_bundle};
 use crate::diffusion::{SamplerConfig, ScheduleConfig};
 use crate::error::BundleError;
 use crate::models::{
-    Denoiser, DenoiserConfig, AuxDenoiser, AuxDenoiserConfig, QConfig, SkillConfig, SkillModel, TwinQ,
+    Actor, ActorConfig,     Denoiser, DenoiserConfig, AuxDenoiser, AuxDenoiserConfig, QConfig, SkillConfig, SkillModel, TwinQ,
     ValueConfig, ValueNet,
 };
 use crate::nn::init::seeded_parameters;
@@ -94,6 +98,7 @@ impl RandomBundleSpec {
                 num_samples: if self.tiny { 16 } else { 500 },
                 sampler: SamplerConfig::Ddim { steps: 10.min(self.diffusion_steps), eta: 0.0, extra_steps: 0 },
                 guidance_weight: 0.0,
+                q_ascent: Default::default(),
             },
             normalization: Normalization::identity(o, a),
             action_low: vec![-1.0; a],
@@ -133,4 +138,62 @@ pub fn write_random_bundle(dir: &Path, spec: &RandomBundleSpec, seed: u64) -> Re
     let weights = random_weights(&manifest, seed)
         .map_err(|source| BundleError::Candle { path: dir.to_path_buf(), source })?;
     save_bundle(dir, &manifest, &weights)
+}
+
+/// A tiny action-level manifest (the baselines' bundle kind) of `obs_dim` → `act_dim`, every
+/// network listed as untrained.
+pub fn tiny_action_manifest(name: &str, obs_dim: usize, act_dim: usize) -> ActionManifest {
+    let entry = |file: &str| file.to_string();
+    ActionManifest {
+        format_version: ACTION_FORMAT_VERSION,
+        kind: ACTION_KIND.into(),
+        algorithm: "iql".into(),
+        name: name.into(),
+        version: "0.0.0-random".into(),
+        obs_dim,
+        act_dim,
+        networks: ActionNetworks {
+            actor: NetworkEntry {
+                file: entry("actor.safetensors"),
+                sha256: String::new(),
+                config: ActorConfig { obs_dim, act_dim, hidden: vec![16, 16], ..Default::default() },
+            },
+            q: NetworkEntry {
+                file: entry("q.safetensors"),
+                sha256: String::new(),
+                config: QConfig { obs_dim, latent_dim: act_dim, state_embed: 16, latent_embed: 8, hidden: vec![16], ..Default::default() },
+            },
+            value: NetworkEntry {
+                file: entry("value.safetensors"),
+                sha256: String::new(),
+                config: ValueConfig { obs_dim, state_embed: 16, hidden: vec![16], ..Default::default() },
+            },
+        },
+        policy: ActionDefaults::default(),
+        normalization: Normalization::identity(obs_dim, act_dim),
+        action_low: vec![-1.0; act_dim],
+        action_high: vec![1.0; act_dim],
+        dataset: Default::default(),
+        provenance: Provenance {
+            created_by: format!("diar {} (random weights)", env!("CARGO_PKG_VERSION")),
+            notes: "random weights: for tests and benchmarks only, not a trained policy".into(),
+            ..Default::default()
+        },
+        untrained_networks: ACTION_NETWORK_NAMES.iter().map(|s| s.to_string()).collect(),
+    }
+}
+
+/// Writes a seeded random-weight action-level bundle with `manifest` into `dir`.
+pub fn write_random_action_bundle(dir: &Path, manifest: &ActionManifest, seed: u64) -> Result<ActionManifest, BundleError> {
+    let n = &manifest.networks;
+    let dev = Device::Cpu;
+    let weights = (|| -> candle_core::Result<ActionWeights> {
+        Ok(ActionWeights {
+            actor: seeded_parameters(|vb| Actor::new(&n.actor.config, vb), seed, &dev)?,
+            q: seeded_parameters(|vb| TwinQ::new(&n.q.config, vb), seed ^ 2, &dev)?,
+            value: seeded_parameters(|vb| ValueNet::new(&n.value.config, vb), seed ^ 3, &dev)?,
+        })
+    })()
+    .map_err(|source| BundleError::Candle { path: dir.to_path_buf(), source })?;
+    save_action_bundle(dir, manifest, &weights)
 }

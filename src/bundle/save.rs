@@ -24,14 +24,14 @@ pub struct BundleWeights {
     pub aux_denoiser: Option<HashMap<String, Tensor>>,
 }
 
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), BundleError> {
+pub(super) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), BundleError> {
     let io = |source| BundleError::Io { path: path.to_path_buf(), source };
     let tmp = path.with_extension("tmp");
     std::fs::write(&tmp, bytes).map_err(io)?;
     std::fs::rename(&tmp, path).map_err(io)
 }
 
-fn write_weights(dir: &Path, file: &str, tensors: &HashMap<String, Tensor>) -> Result<String, BundleError> {
+pub(super) fn write_weights(dir: &Path, file: &str, tensors: &HashMap<String, Tensor>) -> Result<String, BundleError> {
     let path = dir.join(file);
     let f32_tensors: Vec<(String, Tensor)> = tensors
         .iter()

@@ -4,8 +4,11 @@
 //! - the **latent denoiser** μψ(z | s) ([`Denoiser`], a U-Net; stage 2, used for planning);
 //! - the **auxiliary denoiser** ([`AuxDenoiser`], a small transformer trained with the VAE as its
 //!   loss L4; training only);
-//! - the twin **Q** and **V** networks.
+//! - the twin **Q** and **V** networks;
+//! - the action-level **actor** π(a | s) of the baselines ([`Actor`]; its Q and V are the same
+//!   [`TwinQ`] and [`ValueNet`] with the action in the latent's place).
 
+pub mod actor;
 pub mod aux_denoiser;
 pub mod denoiser;
 pub mod gaussian;
@@ -13,6 +16,7 @@ pub mod q;
 pub mod skill;
 pub mod value;
 
+pub use actor::{Actor, ActorConfig};
 pub use aux_denoiser::{AuxDenoiser, AuxDenoiserConfig};
 pub use denoiser::{Denoiser, DenoiserConfig};
 pub use gaussian::DiagGaussian;

@@ -7,7 +7,6 @@ use serde::{Deserialize, Serialize};
 
 use super::plan::PlanCore;
 use super::{EpisodeOptions, Planner, PolicyNetworks};
-use crate::bundle::Bundle;
 use crate::diffusion::SeededNoise;
 use crate::error::Result;
 
@@ -85,7 +84,7 @@ pub(super) struct KeptDraws {
 
 /// One episode's state. Pinned to the planner (and so the bundle version) it started with.
 #[derive(Debug)]
-pub struct Episode<M: PolicyNetworks = Bundle> {
+pub struct Episode<M: PolicyNetworks = super::Policy> {
     pub(super) planner: Arc<Planner<M>>,
     pub(super) options: EpisodeOptions,
     pub(super) noise: SeededNoise,

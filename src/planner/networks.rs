@@ -34,6 +34,12 @@ pub trait PolicyNetworks: Send + Sync {
     /// min(Q1, Q2) of every latent. (k, obs), (k, n, latent) → (k, n).
     fn min_q(&self, states: &Tensor, latents: &Tensor) -> Result<Tensor>;
 
+    /// ∇_z min(Q1, Q2)(s, z) of every latent. (k, obs), (k, n, latent) → (k, n, latent).
+    /// Networks without gradients (test doubles) refuse it, and the Q-ascent option with them.
+    fn min_q_grad(&self, _states: &Tensor, _latents: &Tensor) -> Result<Tensor> {
+        Err(crate::Error::Planning("these networks have no Q gradient (q_ascent needs one)".into()))
+    }
+
     /// V(s). (B, obs) → (B,).
     fn value(&self, states: &Tensor) -> Result<Tensor>;
 
@@ -88,6 +94,10 @@ impl PolicyNetworks for Bundle {
         }
     }
 
+    fn min_q_grad(&self, states: &Tensor, latents: &Tensor) -> Result<Tensor> {
+        min_q_grad(&self.q, states, latents)
+    }
+
     fn value(&self, states: &Tensor) -> Result<Tensor> {
         Ok(self.value.forward(states)?)
     }
@@ -99,4 +109,12 @@ impl PolicyNetworks for Bundle {
     fn policy_mean(&self, states: &Tensor, z: &Tensor) -> Result<Tensor> {
         Ok(self.skill.policy(states, z)?.mean)
     }
+}
+
+/// ∇_z Σ min(Q1, Q2)(s, z) through the candle twins (each latent's gradient is its own Q's).
+/// (k, obs), (k, n, latent) → (k, n, latent).
+pub(crate) fn min_q_grad(q: &crate::models::TwinQ, states: &Tensor, latents: &Tensor) -> Result<Tensor> {
+    let z = candle_core::Var::from_tensor(&latents.detach())?;
+    let grads = q.min_q_grouped(states, z.as_tensor())?.sum_all()?.backward()?;
+    Ok(grads.get(z.as_tensor()).cloned().ok_or_else(|| crate::Error::Planning("Q has no gradient in z".into()))?)
 }

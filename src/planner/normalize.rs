@@ -1,6 +1,6 @@
 //! Observation normalisation and action de-normalisation / clipping.
 
-use crate::bundle::Manifest;
+use crate::bundle::{Manifest, Normalization};
 use crate::error::{Error, Result};
 
 /// Maps raw observations to the networks' inputs and the networks' actions back to the
@@ -18,14 +18,18 @@ pub struct Normalizer {
 impl Normalizer {
     /// From a (validated) manifest.
     pub fn from_manifest(m: &Manifest) -> Self {
-        let n = &m.normalization;
+        Self::new(&m.normalization, &m.action_low, &m.action_high)
+    }
+
+    /// From (validated) statistics and action bounds.
+    pub fn new(n: &Normalization, low: &[f32], high: &[f32]) -> Self {
         Self {
             obs_mean: n.obs_mean.clone(),
             obs_std: n.obs_std.clone(),
             act_mean: n.act_mean.clone(),
             act_std: n.act_std.clone(),
-            low: m.action_low.clone(),
-            high: m.action_high.clone(),
+            low: low.to_vec(),
+            high: high.to_vec(),
         }
     }
 

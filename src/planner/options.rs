@@ -49,7 +49,34 @@ pub struct EpisodeOptions {
     pub mode: Mode,
     /// Revaluation edge cases.
     pub revaluation: RevaluationOptions,
+    /// Q-guided refinement of the sampled candidates (off by default).
+    #[serde(default)]
+    pub q_ascent: QAscent,
 }
+
+/// Q-guided latent refinement, a departure from the paper (off by default): after sampling, each
+/// candidate z takes `steps` normalised gradient-ascent steps on min(Q1, Q2)(s, ·),
+/// `z ← z + step_size · ∇z / ‖∇z‖`, so it moves at most `steps · step_size` from where μψ put
+/// it; then the candidates are ranked as usual. Proposals at one state are as narrow as the data
+/// (docs/results.md, the hold check); this lets Q look just beyond them.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default)]
+pub struct QAscent {
+    /// Gradient steps per plan (0 = off).
+    pub steps: u32,
+    /// Length of each step in latent units (the prior's scale is about 1).
+    pub step_size: f64,
+}
+
+impl QAscent {
+    /// Whether it changes nothing (no steps, or steps of length 0).
+    pub fn is_off(&self) -> bool {
+        self.steps == 0 || self.step_size == 0.0
+    }
+}
+
+/// Most Q-ascent steps per plan.
+pub const MAX_Q_ASCENT_STEPS: u32 = 64;
 
 /// Upper bound on latents per plan (keeps a request's memory bounded).
 pub const MAX_NUM_SAMPLES: usize = 4096;
@@ -67,6 +94,13 @@ impl EpisodeOptions {
         let r = &self.revaluation;
         if !r.margin.is_finite() {
             return Err(Error::invalid("revaluation.margin", "must be finite"));
+        }
+        let a = &self.q_ascent;
+        if a.steps > MAX_Q_ASCENT_STEPS {
+            return Err(Error::invalid("q_ascent_steps", format!("must be at most {MAX_Q_ASCENT_STEPS}, got {}", a.steps)));
+        }
+        if !a.step_size.is_finite() || !(0.0..=10.0).contains(&a.step_size) {
+            return Err(Error::invalid("q_ascent_step", format!("must be in [0, 10], got {}", a.step_size)));
         }
         if r.max_resamples > 64 {
             return Err(Error::invalid("revaluation.max_resamples", format!("must be at most 64, got {}", r.max_resamples)));

@@ -50,7 +50,14 @@ impl<M: PolicyNetworks> Planner<M> {
         keep_candidates: bool,
     ) -> Result<Vec<PlanCore>> {
         let st = self.tensor(states, self.nets.obs_dim())?;
-        let lat = self.nets.sample_latents(&st, opts.num_samples, &opts.sampler, opts.guidance_weight, noise)?;
+        let mut lat = self.nets.sample_latents(&st, opts.num_samples, &opts.sampler, opts.guidance_weight, noise)?;
+        let a = opts.q_ascent;
+        for _ in 0..a.steps {
+            // z ← z + η·g/‖g‖ per latent (a zero gradient leaves its latent where it is).
+            let g = self.nets.min_q_grad(&st, &lat)?;
+            let norm = g.sqr()?.sum_keepdim(2)?.sqrt()?.clamp(1e-12, f64::INFINITY)?;
+            lat = (lat + (g.broadcast_div(&norm)? * a.step_size)?)?;
+        }
         self.rank(&st, &lat, opts, keep_candidates)
     }
 

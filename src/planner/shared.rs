@@ -11,7 +11,7 @@ use crate::error::{Error, Result};
 /// The immutable networks of a bundle plus everything needed to turn them into decisions;
 /// shared (through an `Arc`) by all episodes of that bundle.
 #[derive(Debug)]
-pub struct Planner<M: PolicyNetworks = Bundle> {
+pub struct Planner<M: PolicyNetworks = super::Policy> {
     pub(super) nets: M,
     pub(super) normalizer: Normalizer,
     pub(super) defaults: EpisodeOptions,
@@ -30,6 +30,7 @@ impl Planner<Bundle> {
             guidance_weight: m.planner.guidance_weight,
             mode: Mode::Diar,
             revaluation: RevaluationOptions::default(),
+            q_ascent: m.planner.q_ascent,
         };
         let normalizer = Normalizer::from_manifest(m);
         let schedule = bundle.schedule.clone();

@@ -2,7 +2,10 @@
 //! (`paper` preset, Appendix A tables) and a `cpu` preset sized for a 2-core machine; the checks
 //! of a whole configuration are in `validate`.
 
+mod baseline;
 mod validate;
+
+pub use baseline::{BaselineAlgorithm, BaselineModels, BaselineStage};
 
 use serde::{Deserialize, Serialize};
 
@@ -306,6 +309,8 @@ pub struct TrainConfig {
     pub qv: QvStage,
     /// Planner defaults written into the bundle.
     pub planner: crate::bundle::PlannerDefaults,
+    /// The action-level baselines (`diar train iql|td3bc`; not part of DIAR's three stages).
+    pub baseline: BaselineStage,
 }
 
 impl Default for TrainConfig {
@@ -327,10 +332,12 @@ impl TrainConfig {
             vae: VaeStage::default(),
             diffusion: DiffusionStage::default(),
             qv: QvStage::default(),
+            baseline: BaselineStage::default(),
             planner: crate::bundle::PlannerDefaults {
                 num_samples: 500,
                 sampler: SamplerConfig::Ddpm { extra_steps: 5, variance: Variance::Beta },
                 guidance_weight: 0.0,
+                q_ascent: Default::default(),
             },
         }
     }
@@ -363,6 +370,7 @@ impl TrainConfig {
         c.qv.checkpoint_every = 1000;
         c.planner.num_samples = 500;
         c.planner.sampler = SamplerConfig::Ddim { steps: 10, eta: 0.0, extra_steps: 0 };
+        c.baseline.steps = 100_000;
         c
     }
 
@@ -431,5 +439,6 @@ impl TrainConfig {
         m.q.obs_dim = obs_dim;
         m.q.latent_dim = l;
         m.value.obs_dim = obs_dim;
+        self.baseline.set_dims(obs_dim, act_dim);
     }
 }

@@ -89,7 +89,7 @@ pub(super) fn write_bundle(
 }
 
 /// Per-dimension action bounds of the dataset, widened to [−1, 1] when inside it.
-fn action_bounds(data: &Dataset) -> (Vec<f32>, Vec<f32>) {
+pub(super) fn action_bounds(data: &Dataset) -> (Vec<f32>, Vec<f32>) {
     let d = data.act_dim();
     let mut lo = vec![-1.0f32; d];
     let mut hi = vec![1.0f32; d];

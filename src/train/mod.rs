@@ -4,6 +4,9 @@
 //! 2. [`denoiser`] — the latent denoiser μψ on encoded segments (Algorithm 4; stage `diffusion`);
 //! 3. [`qv`] — twin Q and V with a prioritised replay buffer (Algorithm 1).
 //!
+//! [`baseline`] trains the action-level baselines (IQL, TD3+BC) on the same data, with the same
+//! stage loop and stage-3 pieces, into the action bundle kind.
+//!
 //! [`train`] runs the requested stages into a run directory (layout in [`run_dir`]), each stage
 //! in the one loop of [`stage`] (resume, evaluation, best weights, logs, checkpoints). Every
 //! stage saves its weights under `OUT/weights/` and rewrites `OUT/bundle/`, so a finished run is
@@ -16,6 +19,7 @@
 //! resumable state), [`progress`] (events), `export` (the bundle), `plot` (loss curves).
 
 pub mod adam;
+pub mod baseline;
 pub mod batch;
 pub mod checkpoint;
 pub mod config;
@@ -35,6 +39,7 @@ pub mod split;
 pub mod stage;
 pub mod vae;
 
+pub use baseline::train_baseline;
 pub use config::TrainConfig;
 pub use pipeline::{StageOutcome, Stages, TrainOptions, train};
 pub use progress::{Progress, Silent};

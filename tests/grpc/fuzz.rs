@@ -184,6 +184,8 @@ fn options() -> impl Strategy<Value = pb::EpisodeOptions> {
                     check_after_plan: check,
                     min_steps_between: between,
                     reuse_steps: reuse,
+                    q_ascent_steps: None,
+                    q_ascent_step: None,
                 }
             },
         )
@@ -236,7 +238,7 @@ fn options_and_observations_validate_or_name_the_field() {
         }
         Ok(())
     });
-    let manifest = &planner.networks().manifest;
+    let manifest = &diar::planner::Policy::Skills(planner.networks().clone()).card();
     check("observations", 2000, observation(), |obs| {
         match check_observation(&obs, manifest, "observation") {
             Ok(()) => {

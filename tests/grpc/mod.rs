@@ -14,7 +14,7 @@
 //! * `fuzz`: property tests of request validation and bundle parsing (`PROPTEST_CASES`).
 //! * `security`: tokens on every RPC, TLS, loopback default, message size limits.
 
-mod harness;
+pub(crate) mod harness;
 
 mod errors;
 mod faults;

@@ -5,7 +5,7 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use diar::bundle::Manifest;
+use diar::planner::ModelCard;
 use diar::diffusion::{SamplerConfig, Schedule, Variance};
 use diar::planner::{EpisodeOptions, Mode};
 
@@ -35,7 +35,7 @@ pub fn step_request(
     step: Option<u64>,
     field: &str,
 ) -> Result<StepRequest, ServeError> {
-    check_observation(&observation, entry.model.manifest(), field)?;
+    check_observation(&observation, entry.model.card(), field)?;
     Ok(StepRequest { entry, observation, step })
 }
 
@@ -88,7 +88,7 @@ pub struct PlanRequest {
 /// `options.num_samples` (setting both to different values is an error); errors about it name
 /// the field the caller set.
 pub fn plan_request(model: &LoadedModel, r: pb::PlanRequest) -> Result<PlanRequest, ServeError> {
-    check_observation(&r.observation, model.manifest(), "observation")?;
+    check_observation(&r.observation, model.card(), "observation")?;
     if let (Some(a), Some(b)) = (r.num_samples, r.options.as_ref().and_then(|o| o.num_samples))
         && a != b
     {
@@ -205,6 +205,12 @@ pub fn resolve_options(
     if let Some(k) = r.reuse_steps {
         o.revaluation.reuse_steps = k;
     }
+    if let Some(k) = r.q_ascent_steps {
+        o.q_ascent.steps = k;
+    }
+    if let Some(x) = r.q_ascent_step {
+        o.q_ascent.step_size = x;
+    }
     o.validate(schedule).map_err(|e| ServeError::from(e).in_field(prefix))?;
     Ok(o)
 }
@@ -216,7 +222,7 @@ pub const MAX_OBSERVATION_Z: f64 = 1e4;
 
 /// Checks an observation's length, finiteness and range (at most [`MAX_OBSERVATION_Z`] standard
 /// deviations from the manifest's mean); errors name `field`.
-pub fn check_observation(obs: &[f32], manifest: &Manifest, field: &str) -> Result<(), ServeError> {
+pub fn check_observation(obs: &[f32], manifest: &ModelCard, field: &str) -> Result<(), ServeError> {
     let obs_dim = manifest.obs_dim;
     if obs.is_empty() {
         return Err(ServeError::invalid(field, format!("is empty, the model expects {obs_dim} values")));

@@ -76,7 +76,7 @@ fn the_active_gauge_ends_at_the_table_size_under_concurrent_starts_ends_and_reap
 #[test]
 fn admission_computes_the_next_step_replays_the_last_and_refuses_the_rest() {
     let (store, entry) = store();
-    let obs = entry.model.manifest().normalization.obs_mean.clone();
+    let obs = entry.model.card().normalization.obs_mean.clone();
     let other: Vec<f32> = obs.iter().map(|x| x + 0.5).collect();
     let admit = |step, o: &[f32]| entry.admit(&lock(&entry.core), step, o);
     let refused = |a: Admission| match a {

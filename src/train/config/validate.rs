@@ -4,7 +4,7 @@
 use super::{AdamConfig, TrainConfig};
 use crate::diffusion::{Schedule, ScheduleConfig};
 use crate::error::{Error, Result};
-use crate::models::{AuxDenoiser, Denoiser, SkillModel, TwinQ, ValueNet};
+use crate::models::{Actor, AuxDenoiser, Denoiser, SkillModel, TwinQ, ValueNet};
 use crate::nn::init::record_parameters;
 
 fn at_least_one(field: &str, v: u64) -> Result<()> {
@@ -149,6 +149,27 @@ impl TrainConfig {
         let p = &self.planner;
         at_least_one("planner.num_samples", p.num_samples as u64)?;
         p.sampler.validate(&latent_schedule).map_err(|e| Error::invalid("planner.sampler", e.to_string()))?;
-        non_negative("planner.guidance_weight", p.guidance_weight)
+        non_negative("planner.guidance_weight", p.guidance_weight)?;
+        self.validate_baseline()
+    }
+
+    fn validate_baseline(&self) -> Result<()> {
+        let b = &self.baseline;
+        stage_loop("baseline", b.batch, &b.adam, b.eval_every, b.checkpoint_every)?;
+        at_least_one("baseline.steps", b.steps)?;
+        fraction("baseline.gamma", b.gamma)?;
+        fraction("baseline.polyak", b.polyak)?;
+        within("baseline.expectile", b.expectile, (0.0, false), (1.0, false))?;
+        non_negative("baseline.temperature", b.temperature)?;
+        positive("baseline.max_weight", b.max_weight)?;
+        non_negative("baseline.alpha", b.alpha)?;
+        non_negative("baseline.policy_noise", b.policy_noise)?;
+        non_negative("baseline.noise_clip", b.noise_clip)?;
+        at_least_one("baseline.policy_delay", b.policy_delay)?;
+        let m = &b.models;
+        same_dim("baseline.models.q.latent_dim", m.q.latent_dim, "baseline.models.actor.act_dim", m.actor.act_dim)?;
+        builds("baseline.models.actor", |vb| Actor::new(&m.actor, vb))?;
+        builds("baseline.models.q", |vb| TwinQ::new(&m.q, vb))?;
+        builds("baseline.models.value", |vb| ValueNet::new(&m.value, vb))
     }
 }

@@ -3,31 +3,32 @@
 use candle_core::{Device, Module, Tensor};
 
 use super::grouped::{CHUNK_ROWS, min_q_grouped_chunked};
-use crate::error::Result;
+use crate::data::{SegmentIndex, Statistics};
+use crate::error::{Error, Result};
 use crate::models::{TwinQ, ValueNet};
 use crate::train::batch::take_rows as take;
 use crate::train::encode::SegmentEncoder;
 use crate::train::progress::Progress;
 
 /// The offline replay buffer (s_t, z_t, R, s_{t+H}, done), in network (normalised) units.
-pub(super) struct Buffer {
-    pub(super) s0: Vec<f32>,
-    pub(super) z: Vec<f32>,
-    pub(super) returns: Vec<f32>,
-    pub(super) next: Vec<f32>,
-    pub(super) done: Vec<f32>,
-    pub(super) len: usize,
+pub(crate) struct Buffer {
+    pub(crate) s0: Vec<f32>,
+    pub(crate) z: Vec<f32>,
+    pub(crate) returns: Vec<f32>,
+    pub(crate) next: Vec<f32>,
+    pub(crate) done: Vec<f32>,
+    pub(crate) len: usize,
     /// Observation width.
-    pub(super) obs: usize,
+    pub(crate) obs: usize,
     /// Latent width.
-    pub(super) latent: usize,
+    pub(crate) latent: usize,
     /// `q_target = max_q` only: `k` latents sampled at each row's s_{t+H}, (len·k·latent).
-    pub(super) next_latents: Option<(usize, Vec<f32>)>,
+    pub(crate) next_latents: Option<(usize, Vec<f32>)>,
 }
 
 impl Buffer {
     /// Encodes segments `ids` (posterior means) and gathers their returns, s_{t+H} and done flags.
-    pub(super) fn build(encoder: &SegmentEncoder<'_>, ids: &[usize], progress: &mut dyn Progress) -> Result<Self> {
+    pub(crate) fn build(encoder: &SegmentEncoder<'_>, ids: &[usize], progress: &mut dyn Progress) -> Result<Self> {
         let enc = encoder.encode(ids, progress)?;
         let (seg, stats, skill) = (encoder.seg, encoder.stats, encoder.skill.config());
         let mut buf = Buffer {
@@ -51,14 +52,47 @@ impl Buffer {
         Ok(buf)
     }
 
+    /// One-step transitions (s_t, a_t, r_t, s_{t+1}, done) of a horizon-1 segment index, the
+    /// action in the latent's place (environment units) and the states normalised: the action-level
+    /// baselines' buffer, with the same Bellman target as DIAR's.
+    pub(crate) fn transitions(seg: &SegmentIndex<'_>, stats: &Statistics, ids: &[usize]) -> Result<Self> {
+        if seg.horizon() != 1 {
+            return Err(Error::Config(format!("transitions need a horizon-1 segment index, got H = {}", seg.horizon())));
+        }
+        let data = seg.dataset();
+        let (obs, act) = (data.obs_dim(), data.act_dim());
+        let mut buf = Buffer {
+            s0: Vec::with_capacity(ids.len() * obs),
+            z: Vec::with_capacity(ids.len() * act),
+            returns: Vec::with_capacity(ids.len()),
+            next: Vec::with_capacity(ids.len() * obs),
+            done: Vec::with_capacity(ids.len()),
+            len: ids.len(),
+            obs,
+            latent: act,
+            next_latents: None,
+        };
+        for chunk in ids.chunks(4096) {
+            let mut b = seg.gather(chunk)?;
+            stats.normalize_observations(&mut b.s0);
+            stats.normalize_observations(&mut b.next_state);
+            buf.s0.extend(b.s0);
+            buf.z.extend(b.actions);
+            buf.returns.extend(b.returns);
+            buf.next.extend(b.next_state);
+            buf.done.extend(b.done);
+        }
+        Ok(buf)
+    }
+
     /// Rows `ids` as tensors (s_t, z_t): (n, obs), (n, latent).
-    pub(super) fn rows(&self, ids: &[usize], dev: &Device) -> Result<(Tensor, Tensor)> {
+    pub(crate) fn rows(&self, ids: &[usize], dev: &Device) -> Result<(Tensor, Tensor)> {
         Ok((take(&self.s0, self.obs, ids, dev)?, take(&self.z, self.latent, ids, dev)?))
     }
 
     /// The bootstrap value at s_{t+H} of rows `ids`, shape (n,): `V(s_{t+H})`, or with a
     /// next-latent table the max over its latents of `min(Q̄1, Q̄2)(s_{t+H}, z')`.
-    pub(super) fn bootstrap(&self, v: &ValueNet, target_q: &TwinQ, ids: &[usize], dev: &Device) -> Result<Tensor> {
+    pub(crate) fn bootstrap(&self, v: &ValueNet, target_q: &TwinQ, ids: &[usize], dev: &Device) -> Result<Tensor> {
         let next = take(&self.next, self.obs, ids, dev)?;
         Ok(match &self.next_latents {
             None => v.forward(&next)?,
@@ -70,7 +104,7 @@ impl Buffer {
     }
 
     /// The Bellman target `R + discount·(1 − done)·bootstrap` of rows `ids`, shape (n,).
-    pub(super) fn target(&self, v: &ValueNet, target_q: &TwinQ, ids: &[usize], discount: f64, dev: &Device) -> Result<Tensor> {
+    pub(crate) fn target(&self, v: &ValueNet, target_q: &TwinQ, ids: &[usize], discount: f64, dev: &Device) -> Result<Tensor> {
         let r = take(&self.returns, 1, ids, dev)?.squeeze(1)?;
         let d = take(&self.done, 1, ids, dev)?.squeeze(1)?;
         let v_next = self.bootstrap(v, target_q, ids, dev)?.detach();
@@ -79,7 +113,7 @@ impl Buffer {
 
     /// Mean over the buffer of the twin heads' mean |Q_i(s, z) − target|, in chunks of 1024
     /// rows (no gradients are taken).
-    pub(super) fn mean_td(&self, q: &TwinQ, v: &ValueNet, target_q: &TwinQ, discount: f64, dev: &Device) -> Result<f64> {
+    pub(crate) fn mean_td(&self, q: &TwinQ, v: &ValueNet, target_q: &TwinQ, discount: f64, dev: &Device) -> Result<f64> {
         let mut sum = 0.0f64;
         let ids: Vec<usize> = (0..self.len).collect();
         for chunk in ids.chunks(1024) {

@@ -24,8 +24,8 @@
 //! parts of [`TABLE_PART`] states that a resumed run does not sample again.
 
 
-mod buffer;
-mod grouped;
+pub(crate) mod buffer;
+pub(crate) mod grouped;
 mod latents;
 
 use std::collections::HashMap;
@@ -54,7 +54,7 @@ use crate::models::{Denoiser, SkillModel, TwinQ, ValueNet};
 use crate::nn::init::{reseed_varmap, varmap_tensors};
 
 /// θ̄ ← ρ·θ̄ + (1 − ρ)·θ, by parameter name.
-fn polyak(target: &HashMap<String, Tensor>, online: &VarMap, rho: f64) -> Result<HashMap<String, Tensor>> {
+pub(crate) fn polyak(target: &HashMap<String, Tensor>, online: &VarMap, rho: f64) -> Result<HashMap<String, Tensor>> {
     let online = varmap_tensors(online);
     target
         .iter()

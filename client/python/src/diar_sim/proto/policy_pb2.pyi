@@ -19,7 +19,7 @@ REPLAN_REASON_HORIZON: ReplanReason
 REPLAN_REASON_REVALUATION: ReplanReason
 
 class EpisodeOptions(_message.Message):
-    __slots__ = ("num_samples", "sampler", "sampler_steps", "mode", "guidance_weight", "eta", "extra_steps", "revaluation_margin", "max_resamples", "check_after_plan", "min_steps_between", "reuse_steps")
+    __slots__ = ("num_samples", "sampler", "sampler_steps", "mode", "guidance_weight", "eta", "extra_steps", "revaluation_margin", "max_resamples", "check_after_plan", "min_steps_between", "reuse_steps", "q_ascent_steps", "q_ascent_step")
     NUM_SAMPLES_FIELD_NUMBER: _ClassVar[int]
     SAMPLER_FIELD_NUMBER: _ClassVar[int]
     SAMPLER_STEPS_FIELD_NUMBER: _ClassVar[int]
@@ -32,6 +32,8 @@ class EpisodeOptions(_message.Message):
     CHECK_AFTER_PLAN_FIELD_NUMBER: _ClassVar[int]
     MIN_STEPS_BETWEEN_FIELD_NUMBER: _ClassVar[int]
     REUSE_STEPS_FIELD_NUMBER: _ClassVar[int]
+    Q_ASCENT_STEPS_FIELD_NUMBER: _ClassVar[int]
+    Q_ASCENT_STEP_FIELD_NUMBER: _ClassVar[int]
     num_samples: int
     sampler: str
     sampler_steps: int
@@ -44,7 +46,9 @@ class EpisodeOptions(_message.Message):
     check_after_plan: bool
     min_steps_between: int
     reuse_steps: int
-    def __init__(self, num_samples: _Optional[int] = ..., sampler: _Optional[str] = ..., sampler_steps: _Optional[int] = ..., mode: _Optional[str] = ..., guidance_weight: _Optional[float] = ..., eta: _Optional[float] = ..., extra_steps: _Optional[int] = ..., revaluation_margin: _Optional[float] = ..., max_resamples: _Optional[int] = ..., check_after_plan: _Optional[bool] = ..., min_steps_between: _Optional[int] = ..., reuse_steps: _Optional[int] = ...) -> None: ...
+    q_ascent_steps: int
+    q_ascent_step: float
+    def __init__(self, num_samples: _Optional[int] = ..., sampler: _Optional[str] = ..., sampler_steps: _Optional[int] = ..., mode: _Optional[str] = ..., guidance_weight: _Optional[float] = ..., eta: _Optional[float] = ..., extra_steps: _Optional[int] = ..., revaluation_margin: _Optional[float] = ..., max_resamples: _Optional[int] = ..., check_after_plan: _Optional[bool] = ..., min_steps_between: _Optional[int] = ..., reuse_steps: _Optional[int] = ..., q_ascent_steps: _Optional[int] = ..., q_ascent_step: _Optional[float] = ...) -> None: ...
 
 class ListModelsRequest(_message.Message):
     __slots__ = ()
@@ -65,7 +69,7 @@ class GetModelRequest(_message.Message):
     def __init__(self, name: _Optional[str] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
-    __slots__ = ("name", "version", "obs_dim", "act_dim", "horizon", "latent_dim", "action_low", "action_high", "defaults", "diffusion_steps", "is_default", "random_weights", "dataset", "manifest_sha256", "loaded_at_unix_ms")
+    __slots__ = ("name", "version", "obs_dim", "act_dim", "horizon", "latent_dim", "action_low", "action_high", "defaults", "diffusion_steps", "is_default", "random_weights", "dataset", "manifest_sha256", "loaded_at_unix_ms", "kind", "algorithm")
     NAME_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     OBS_DIM_FIELD_NUMBER: _ClassVar[int]
@@ -81,6 +85,8 @@ class ModelInfo(_message.Message):
     DATASET_FIELD_NUMBER: _ClassVar[int]
     MANIFEST_SHA256_FIELD_NUMBER: _ClassVar[int]
     LOADED_AT_UNIX_MS_FIELD_NUMBER: _ClassVar[int]
+    KIND_FIELD_NUMBER: _ClassVar[int]
+    ALGORITHM_FIELD_NUMBER: _ClassVar[int]
     name: str
     version: str
     obs_dim: int
@@ -96,7 +102,9 @@ class ModelInfo(_message.Message):
     dataset: str
     manifest_sha256: str
     loaded_at_unix_ms: int
-    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., obs_dim: _Optional[int] = ..., act_dim: _Optional[int] = ..., horizon: _Optional[int] = ..., latent_dim: _Optional[int] = ..., action_low: _Optional[_Iterable[float]] = ..., action_high: _Optional[_Iterable[float]] = ..., defaults: _Optional[_Union[EpisodeOptions, _Mapping]] = ..., diffusion_steps: _Optional[int] = ..., is_default: _Optional[bool] = ..., random_weights: _Optional[bool] = ..., dataset: _Optional[str] = ..., manifest_sha256: _Optional[str] = ..., loaded_at_unix_ms: _Optional[int] = ...) -> None: ...
+    kind: str
+    algorithm: str
+    def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., obs_dim: _Optional[int] = ..., act_dim: _Optional[int] = ..., horizon: _Optional[int] = ..., latent_dim: _Optional[int] = ..., action_low: _Optional[_Iterable[float]] = ..., action_high: _Optional[_Iterable[float]] = ..., defaults: _Optional[_Union[EpisodeOptions, _Mapping]] = ..., diffusion_steps: _Optional[int] = ..., is_default: _Optional[bool] = ..., random_weights: _Optional[bool] = ..., dataset: _Optional[str] = ..., manifest_sha256: _Optional[str] = ..., loaded_at_unix_ms: _Optional[int] = ..., kind: _Optional[str] = ..., algorithm: _Optional[str] = ...) -> None: ...
 
 class StartEpisodeRequest(_message.Message):
     __slots__ = ("model", "seed", "options")
