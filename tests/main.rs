@@ -8,6 +8,7 @@
 //! * `baseline`: the action-level bundle kind, IQL and TD3+BC on tiny data, served over gRPC.
 //! * `q_ascent`: the Q-guided candidate refinement option.
 //! * `fused`: the fused CPU planner path against the candle networks.
+//! * `resume`: episode snapshots (what a resume token carries) continue episodes exactly.
 
 mod common;
 
@@ -22,5 +23,6 @@ mod models;
 mod np_parity;
 mod planner;
 mod q_ascent;
+mod resume;
 mod sampler;
 mod train;

@@ -8,7 +8,7 @@ pub mod noise;
 pub mod sampler;
 pub mod schedule;
 
-pub use noise::{NoiseSource, SeededNoise};
+pub use noise::{NoiseSource, NoiseState, SeededNoise};
 pub use sampler::{SamplerConfig, Variance, sample_latents};
 pub use schedule::{Schedule, ScheduleConfig};
 

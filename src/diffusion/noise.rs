@@ -35,6 +35,31 @@ impl SeededNoise {
     pub fn rng(&mut self) -> &mut ChaCha8Rng {
         &mut self.rng
     }
+
+    /// Where the stream stands: enough to continue it exactly ([`SeededNoise::from_state`]).
+    pub fn state(&self) -> NoiseState {
+        NoiseState { key: self.rng.get_seed(), stream: self.rng.get_stream(), word_pos: self.rng.get_word_pos() }
+    }
+
+    /// The stream at `state`: it draws what the stream `state` was taken from would have drawn next.
+    pub fn from_state(state: &NoiseState) -> Self {
+        let mut rng = ChaCha8Rng::from_seed(state.key);
+        rng.set_stream(state.stream);
+        rng.set_word_pos(state.word_pos);
+        Self { rng }
+    }
+}
+
+/// The position of a [`SeededNoise`] stream: its ChaCha8 key, stream id and the index of the next
+/// 32-bit word it hands out (a value, so it can be stored and a stream continued elsewhere).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct NoiseState {
+    /// The 256-bit ChaCha key (derived from the 64-bit seed, or from the parent stream of a fork).
+    pub key: [u8; 32],
+    /// The ChaCha stream id.
+    pub stream: u64,
+    /// Index of the next 32-bit word (only the low 68 bits are used).
+    pub word_pos: u128,
 }
 
 impl NoiseSource for SeededNoise {

@@ -28,6 +28,7 @@ mod plan;
 mod policy;
 pub mod revaluation;
 mod shared;
+mod snapshot;
 mod step;
 
 pub use episode::{Decision, Episode, EpisodeCounters, ReplanReason};
@@ -38,3 +39,4 @@ pub use plan::Plan;
 pub use policy::{ModelCard, Policy};
 pub use revaluation::RevaluationOptions;
 pub use shared::Planner;
+pub use snapshot::{EpisodeSnapshot, KeptSnapshot, PlanSnapshot};
