@@ -171,7 +171,7 @@ async fn an_action_bundle_is_served_beside_a_skill_bundle() {
     let kinds: Vec<(&str, &str, &str)> = models.iter().map(|m| (m.name.as_str(), m.kind.as_str(), m.algorithm.as_str())).collect();
     assert!(kinds.contains(&("act", "action", "iql")) && kinds.contains(&("tiny", "skills", "diar")), "{kinds:?}");
 
-    let started = c.start_episode(pb::StartEpisodeRequest { model: "act".into(), seed: Some(1), options: None }).await.unwrap().into_inner();
+    let started = c.start_episode(pb::StartEpisodeRequest { model: "act".into(), seed: Some(1), options: None, ..Default::default() }).await.unwrap().into_inner();
     let info = started.model.unwrap();
     assert_eq!((info.horizon, info.latent_dim, info.act_dim), (1, 2, 2));
     assert_eq!(started.options.unwrap().mode.as_deref(), Some("no_revaluation"));

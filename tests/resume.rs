@@ -96,7 +96,12 @@ fn snapshots_that_do_not_fit_the_planner_are_refused_by_field() {
         let msg = p.resume_episode(s).unwrap_err().to_string();
         assert!(msg.contains(want), "{want:?} not in {msg:?}");
     };
-    refused(&|s| { s.plan.as_mut().unwrap().latent.pop(); }, "plan.latent");
+    refused(
+        &|s| {
+            s.plan.as_mut().unwrap().latent.pop();
+        },
+        "plan.latent",
+    );
     refused(&|s| s.plan.as_mut().unwrap().future.push(0.0), "plan.future");
     refused(&|s| s.plan.as_mut().unwrap().future[0] = f32::NAN, "non-finite");
     refused(&|s| s.plan.as_mut().unwrap().executed = 31, "plan.executed");

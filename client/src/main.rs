@@ -273,7 +273,7 @@ impl EpisodeArgs {
     }
 
     fn start(&self) -> pb::StartEpisodeRequest {
-        pb::StartEpisodeRequest { model: self.model.clone(), seed: self.seed, options: Some(self.options()) }
+        pb::StartEpisodeRequest { model: self.model.clone(), seed: self.seed, options: Some(self.options()), resumable: false }
     }
 }
 

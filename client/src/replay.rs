@@ -136,6 +136,7 @@ pub async fn replay(client: &DiarClient, ds: &Dataset, cfg: &ReplayConfig) -> an
     let t0 = Instant::now();
     for (k, &(first, len)) in segs.iter().enumerate() {
         let start = pb::StartEpisodeRequest {
+            resumable: false,
             model: cfg.model.clone(),
             seed: cfg.seed.map(|s| s + k as u64),
             options: Some(cfg.options.clone()),

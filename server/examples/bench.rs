@@ -112,7 +112,7 @@ fn obs(i: usize, t: usize) -> Vec<f32> {
 
 async fn episode(c: &mut PolicyServiceClient<Channel>, seed: u64, mode: &str) -> anyhow::Result<String> {
     let options = pb::EpisodeOptions { mode: Some(mode.into()), ..Default::default() };
-    Ok(c.start_episode(pb::StartEpisodeRequest { model: String::new(), seed: Some(seed), options: Some(options) })
+    Ok(c.start_episode(pb::StartEpisodeRequest { model: String::new(), seed: Some(seed), options: Some(options), ..Default::default() })
         .await?
         .into_inner()
         .episode_id)

@@ -164,6 +164,17 @@ pub struct Config {
     #[arg(long, env = "DIAR_TLS_KEY", value_name = "FILE", requires = "tls_cert")]
     pub tls_key: Option<PathBuf>,
 
+    /// File holding the key (at least 32 bytes; a trailing newline is dropped) that seals and
+    /// checks resume tokens (HMAC-SHA256), e.g. a mounted Kubernetes Secret. Every replica that
+    /// may resume another's episodes needs the same key. Without it, resumable episodes are
+    /// refused (FAILED_PRECONDITION).
+    #[arg(long, env = "DIAR_RESUME_KEY_FILE", value_name = "FILE")]
+    pub resume_key_file: Option<PathBuf>,
+
+    /// How long a resume token stays valid after it was issued.
+    #[arg(long, env = "DIAR_RESUME_TOKEN_TTL", default_value = "1h", value_parser = parse_duration)]
+    pub resume_token_ttl: Duration,
+
     /// After a shutdown signal, report NOT_SERVING for this long before refusing connections.
     #[arg(long, env = "DIAR_SHUTDOWN_GRACE", default_value = "0s", value_parser = parse_duration)]
     pub shutdown_grace: Duration,
@@ -254,6 +265,9 @@ impl Config {
         }
         if self.episode_ttl.is_zero() {
             bail!("episode_ttl must be positive");
+        }
+        if self.resume_token_ttl.is_zero() {
+            bail!("resume_token_ttl must be positive");
         }
         if self.max_message_bytes < 1024 {
             bail!("max_message_bytes must be at least 1024");

@@ -4,11 +4,13 @@
 //! No `pb::` type goes past this module into the inference workers or the episode table.
 
 mod request;
+mod resume;
 
 pub use request::{
     MAX_OBSERVATION_Z, PlanRequest, StepRequest, act_batch_request, act_request, check_observation, plan_request,
     resolve_options, start_options, step_request,
 };
+pub use resume::{restore, resume_state};
 
 use std::sync::Arc;
 use std::time::{Duration, SystemTime};
@@ -63,7 +65,8 @@ pub fn list_models(set: &ModelSet) -> pb::ListModelsResponse {
     }
 }
 
-/// The StartEpisode response.
+/// The StartEpisode (and ResumeEpisode) response; a resumable episode's carries the token of its
+/// state now.
 pub fn start_response(entry: &EpisodeEntry, is_default: bool, idle_ttl: Duration) -> pb::StartEpisodeResponse {
     pb::StartEpisodeResponse {
         episode_id: entry.id.clone(),
@@ -71,6 +74,8 @@ pub fn start_response(entry: &EpisodeEntry, is_default: bool, idle_ttl: Duration
         seed: entry.seed,
         options: Some(options_to_pb(&entry.options, entry.model.planner.schedule())),
         idle_ttl_ms: idle_ttl.as_millis() as u64,
+        resume_token: entry.seal(&lock(&entry.core)).as_deref().map(<[u8]>::to_vec).unwrap_or_default(),
+        resume_token_ttl_ms: entry.resume.as_ref().map_or(0, |r| r.ttl().as_millis() as u64),
     }
 }
 
@@ -135,6 +140,7 @@ pub fn act_response(entry: &EpisodeEntry, out: &StepOutcome) -> pb::ActResponse 
         queue_time_us: micros(out.queue_time),
         batch_size: out.batch_size as u32,
         replayed: out.replayed,
+        resume_token: out.resume_token.as_deref().map(<[u8]>::to_vec).unwrap_or_default(),
     }
 }
 
@@ -185,6 +191,7 @@ pub fn summary(entry: &EpisodeEntry) -> pb::EpisodeSummary {
         replan_latency: Some(latency(st.replan.summary())),
         plain_latency: Some(latency(st.plain.summary())),
         duration_ms: entry.started.elapsed().as_millis() as u64,
+        resumes: entry.resumes,
     }
 }
 

@@ -14,6 +14,7 @@ use diar::planner::{Decision, Episode, EpisodeCounters, EpisodeOptions, Mode, Re
 use crate::latency::LatencyTracker;
 use crate::metrics::Metrics;
 use crate::registry::LoadedModel;
+use crate::resume::Resumer;
 use crate::status::ServeError;
 
 /// Locks a mutex, recovering the data of a poisoned one (episode state is only committed after
@@ -47,6 +48,8 @@ pub struct StepOutcome {
     pub batch_size: usize,
     /// A repeat of an already-decided step.
     pub replayed: bool,
+    /// Resumable episodes: the token of the episode's state after this step.
+    pub resume_token: Option<Arc<[u8]>>,
 }
 
 /// Statistics the worker updates after each step; readers never wait on a running step.
@@ -115,8 +118,14 @@ pub struct EpisodeEntry {
     pub seed: u64,
     /// The resolved options.
     pub options: EpisodeOptions,
-    /// Start time.
+    /// Start time (of the episode, across resumes).
     pub started: Instant,
+    /// The same, as Unix time in milliseconds (carried in resume tokens).
+    pub started_unix_ms: i64,
+    /// Resumable episodes: what seals their tokens.
+    pub resume: Option<Arc<Resumer>>,
+    /// Times the episode was resumed before it came to this server.
+    pub resumes: u64,
     /// Held by the worker while it decides a step.
     pub core: Mutex<EpisodeCore>,
     /// Updated after each step.
@@ -157,9 +166,16 @@ impl EpisodeEntry {
     }
 
     /// Records a decided step: caches it (with its observation) for replays in `core`, this
-    /// episode's locked core, and adds it to the statistics.
-    pub fn record(&self, core: &mut EpisodeCore, observation: &[f32], out: &StepOutcome) {
+    /// episode's locked core, seals its resume token (resumable episodes) and adds it to the
+    /// statistics. Returns the step as answered.
+    pub fn record(&self, core: &mut EpisodeCore, observation: &[f32], mut out: StepOutcome) -> StepOutcome {
         core.last = Some((observation.to_vec(), out.clone()));
+        if let Some(token) = self.seal(core) {
+            out.resume_token = Some(Arc::clone(&token));
+            if let Some((_, last)) = core.last.as_mut() {
+                last.resume_token = Some(token);
+            }
+        }
         let mut st = lock(&self.stats);
         st.counters = core.episode.counters();
         st.all.record(out.server_time);
@@ -168,6 +184,14 @@ impl EpisodeEntry {
         } else {
             st.plain.record(out.server_time);
         }
+        out
+    }
+
+    /// The resume token of the episode's state in `core` (locked by the caller), if it is
+    /// resumable.
+    pub fn seal(&self, core: &EpisodeCore) -> Option<Arc<[u8]>> {
+        let r = self.resume.as_ref()?;
+        Some(r.seal(crate::convert::resume_state(self, core)).into())
     }
 
     /// Marks a step as queued (the reaper leaves the episode alone until it is done).
@@ -237,12 +261,13 @@ impl EpisodeStore {
         e.last_used.store(self.epoch.elapsed().as_millis() as u64, Ordering::Release);
     }
 
-    /// Starts an episode on `model`.
+    /// Starts an episode on `model`; `resume` makes it resumable.
     pub fn start(
         &self,
         model: Arc<LoadedModel>,
         options: EpisodeOptions,
         seed: u64,
+        resume: Option<Arc<Resumer>>,
     ) -> Result<Arc<EpisodeEntry>, ServeError> {
         let episode = model.planner.start_episode(options.clone(), seed)?;
         let mut map = lock(&self.map);
@@ -255,23 +280,51 @@ impl EpisodeStore {
                 break id;
             }
         };
+        let parts = Restored {
+            id,
+            seed,
+            options,
+            episode,
+            last: None,
+            started_unix_ms: crate::resume::unix_ms(std::time::SystemTime::now()),
+            resumes: 0,
+        };
+        let entry = self.insert(&mut map, model, parts, resume);
+        drop(map);
+        self.metrics.episode_started();
+        Ok(entry)
+    }
+
+    /// Adds an episode to the table (locked by the caller; the id is free and there is room).
+    fn insert(
+        &self,
+        map: &mut HashMap<String, Arc<EpisodeEntry>>,
+        model: Arc<LoadedModel>,
+        parts: Restored,
+        resume: Option<Arc<Resumer>>,
+    ) -> Arc<EpisodeEntry> {
+        let Restored { id, seed, options, episode, last, started_unix_ms, resumes } = parts;
+        let age = crate::resume::unix_ms(std::time::SystemTime::now()).saturating_sub(started_unix_ms).max(0);
+        let now = Instant::now();
+        let stats = EpisodeStats { counters: episode.counters(), ..EpisodeStats::default() };
         let entry = Arc::new(EpisodeEntry {
             id: id.clone(),
             model,
             seed,
             options,
-            started: Instant::now(),
-            core: Mutex::new(EpisodeCore { episode, last: None }),
-            stats: Mutex::new(EpisodeStats::default()),
+            started: now.checked_sub(Duration::from_millis(age as u64)).unwrap_or(now),
+            started_unix_ms,
+            resume,
+            resumes,
+            core: Mutex::new(EpisodeCore { episode, last }),
+            stats: Mutex::new(stats),
             last_used: AtomicU64::new(self.epoch.elapsed().as_millis() as u64),
             in_flight: AtomicUsize::new(0),
             closed: AtomicBool::new(false),
         });
         map.insert(id, Arc::clone(&entry));
         self.metrics.episodes_active(map.len());
-        drop(map);
-        self.metrics.episode_started();
-        Ok(entry)
+        entry
     }
 
     /// The live episode `id`.
@@ -378,5 +431,8 @@ pub fn reason_index(r: ReplanReason) -> usize {
     }
 }
 
+mod resume;
 #[cfg(test)]
 mod tests;
+
+pub use resume::Restored;

@@ -11,6 +11,7 @@
 //!   gRPC codes;
 //! - [`registry`]: the loaded bundles (on the `--device`), reload;
 //! - [`episodes`]: the episode table, idle TTL, and the step protocol (admission, replays);
+//!   [`resume`]: resume tokens (the key, sealing and opening);
 //!   [`latency`]: per-episode latency statistics;
 //! - [`inference`]: worker threads over a bounded queue (`inference::queue`), batch formation
 //!   (`inference::scheduler`) and the batched forward passes (`inference::backend`);
@@ -32,6 +33,7 @@ pub mod limits;
 pub mod metrics;
 pub mod pb;
 pub mod registry;
+pub mod resume;
 pub mod service;
 pub mod shutdown;
 pub mod status;
@@ -101,8 +103,13 @@ pub async fn serve_with_listeners(
         metrics.clone(),
     )
     .context("starting the inference workers")?;
+    let resumer = match &cfg.resume_key_file {
+        Some(path) => Some(Arc::new(resume::Resumer::load(path, cfg.resume_token_ttl, metrics.clone())?)),
+        None => None,
+    };
     let (drain_tx, drain_rx) = watch::channel(false);
     let state = Arc::new(Shared {
+        resumer,
         episodes: EpisodeStore::new(cfg.max_episodes, cfg.episode_ttl, metrics.clone()),
         registry,
         worker,

@@ -52,11 +52,17 @@ pub const MODEL_RELOADS: &str = "diar_model_reloads_total";
 pub const Q_SPREAD: &str = "diar_q_spread";
 /// Calls refused for a missing or wrong bearer token.
 pub const AUTH_FAILURES: &str = "diar_auth_failures_total";
+/// ResumeEpisode attempts (label `outcome`: resumed, already_live, live_conflict, no_key,
+/// malformed, forged, expired, unknown_version, invalid_state).
+pub const RESUMES: &str = "diar_episode_resumes_total";
+/// Size of each resume token sealed (bytes).
+pub const RESUME_TOKEN_BYTES: &str = "diar_resume_token_bytes";
 
 const LATENCY_BUCKETS: &[f64] =
     &[0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.033, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 30.0];
 const BATCH_BUCKETS: &[f64] = &[1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0, 256.0, 512.0];
 const SPREAD_BUCKETS: &[f64] = &[0.001, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0];
+const TOKEN_BUCKETS: &[f64] = &[256.0, 512.0, 1024.0, 2048.0, 4096.0, 8192.0, 16384.0, 65536.0, 262144.0];
 
 const METADATA: Metadata<'static> = Metadata::new("diar_server", metrics::Level::INFO, Some(module_path!()));
 
@@ -82,6 +88,7 @@ struct Inner {
     q_spread: Histogram,
     model_load: Histogram,
     auth_failures: Counter,
+    token_bytes: Histogram,
 }
 
 impl std::fmt::Debug for Metrics {
@@ -97,6 +104,7 @@ impl Metrics {
             .set_buckets(LATENCY_BUCKETS)?
             .set_buckets_for_metric(Matcher::Full(BATCH_SIZE.into()), BATCH_BUCKETS)?
             .set_buckets_for_metric(Matcher::Full(Q_SPREAD.into()), SPREAD_BUCKETS)?
+            .set_buckets_for_metric(Matcher::Full(RESUME_TOKEN_BYTES.into()), TOKEN_BUCKETS)?
             .build_recorder();
         let handle = recorder.handle();
         let describe = |name: &'static str, unit: Option<Unit>, help: &'static str| {
@@ -123,6 +131,8 @@ impl Metrics {
         describe(MODEL_RELOADS, None, "Model (re)load attempts by outcome.");
         describe(Q_SPREAD, None, "Standard deviation of the candidates' Q at each plan.");
         describe(AUTH_FAILURES, None, "Calls refused for a missing or wrong bearer token.");
+        describe(RESUMES, None, "ResumeEpisode attempts by outcome.");
+        describe(RESUME_TOKEN_BYTES, Some(Unit::Bytes), "Size of each resume token sealed.");
 
         let c = |name: &'static str, labels: Vec<Label>| {
             recorder.register_counter(&Key::from_parts(name, labels), &METADATA)
@@ -146,6 +156,7 @@ impl Metrics {
             q_spread: h(Q_SPREAD, vec![]),
             model_load: h(MODEL_LOAD_DURATION, vec![]),
             auth_failures: c(AUTH_FAILURES, vec![]),
+            token_bytes: h(RESUME_TOKEN_BYTES, vec![]),
             recorder,
             handle,
         };
@@ -267,6 +278,16 @@ impl Metrics {
     /// A call refused for its token.
     pub fn auth_failure(&self) {
         self.inner.auth_failures.increment(1);
+    }
+
+    /// One ResumeEpisode attempt and how it ended.
+    pub fn resume(&self, outcome: &'static str) {
+        self.counter(RESUMES, vec![Label::new("outcome", outcome)]).increment(1);
+    }
+
+    /// A resume token of `bytes` was sealed.
+    pub fn resume_token(&self, bytes: usize) {
+        self.inner.token_bytes.record(bytes as f64);
     }
 }
 

@@ -53,6 +53,33 @@ pub enum ServeError {
     /// The server is shutting down.
     #[error("server is shutting down")]
     ShuttingDown,
+    /// A resumable episode (or a resume) asked of a server without a resume key.
+    #[error("resumable episodes need a server started with a resume key (--resume-key-file or DIAR_RESUME_KEY_FILE)")]
+    ResumeDisabled,
+    /// A resume token whose tag does not match this server's key.
+    #[error("resume_token: not sealed with this server's resume key (altered, or issued by a deployment with another key)")]
+    TokenForged,
+    /// A resume token older than the configured lifetime.
+    #[error("resume_token: expired ({age_s} s old, tokens are valid for {ttl_s} s); start a new episode")]
+    TokenExpired {
+        /// Seconds since the token was issued.
+        age_s: u64,
+        /// The lifetime (--resume-token-ttl), seconds.
+        ttl_s: u64,
+    },
+    /// A resume token for a model version this server does not have loaded.
+    #[error("resume_token: model {model:?} version {version:?} is not loaded on this server ({serving}); resume on a server that has it")]
+    VersionNotLoaded {
+        /// Model name.
+        model: String,
+        /// The version the episode is pinned to.
+        version: String,
+        /// What this server has under that name.
+        serving: String,
+    },
+    /// ResumeEpisode of an id that is live on this server in another state.
+    #[error("resume_token: {0}")]
+    ResumeConflict(String),
     /// An internal failure (a worker died, a bug).
     #[error("internal error: {0}")]
     Internal(String),
@@ -84,7 +111,12 @@ impl ServeError {
             Self::ModelNotFound(_) | Self::NoDefaultModel | Self::EpisodeNotFound { .. } => Code::NotFound,
             Self::TooManyEpisodes(_) | Self::QueueFull(_) => Code::ResourceExhausted,
             Self::DeadlineExceeded(_) => Code::DeadlineExceeded,
-            Self::StepMismatch(_) => Code::FailedPrecondition,
+            Self::StepMismatch(_)
+            | Self::ResumeDisabled
+            | Self::TokenExpired { .. }
+            | Self::VersionNotLoaded { .. }
+            | Self::ResumeConflict(_) => Code::FailedPrecondition,
+            Self::TokenForged => Code::PermissionDenied,
             Self::Loading | Self::ShuttingDown => Code::Unavailable,
             Self::Unauthenticated => Code::Unauthenticated,
         }

@@ -7,10 +7,11 @@
 
 #![cfg(unix)]
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
+mod common;
+
 use std::time::{Duration, Instant};
+
+use common::{Server, spawn};
 
 use diar::bundle::random::{RandomBundleSpec, write_random_bundle};
 use diar_server::pb;
@@ -24,76 +25,9 @@ use tonic_health::pb::health_client::HealthClient;
 const OBS: [f32; 4] = [0.1, -0.2, 0.3, 0.05];
 const DRAIN_TIMEOUT_S: u64 = 8;
 
-/// Kills the child on drop (a failed assertion must not leave a server behind).
-struct Server {
-    child: Child,
-    lines: mpsc::Receiver<String>,
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-impl Server {
-    /// The first log line (within `limit`) whose message is `msg`.
-    fn wait_line(&self, msg: &str, limit: Duration) -> serde_json::Value {
-        let until = Instant::now() + limit;
-        loop {
-            let left = until.saturating_duration_since(Instant::now());
-            let line = self.lines.recv_timeout(left).unwrap_or_else(|_| panic!("no {msg:?} log line in {limit:?}"));
-            if let Ok(v) = serde_json::from_str::<serde_json::Value>(&line)
-                && v["message"] == msg
-            {
-                return v;
-            }
-        }
-    }
-
-    fn signal(&self, sig: &str) {
-        let ok = Command::new("kill").args([sig, &self.child.id().to_string()]).status().unwrap().success();
-        assert!(ok, "kill {sig}");
-    }
-
-    /// Waits (at most `limit`) for the process to exit; its exit code.
-    fn wait_exit(&mut self, limit: Duration) -> Option<i32> {
-        let until = Instant::now() + limit;
-        loop {
-            if let Some(status) = self.child.try_wait().unwrap() {
-                return status.code();
-            }
-            assert!(Instant::now() < until, "the server did not exit within {limit:?}");
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-}
-
 fn start(models: &std::path::Path) -> Server {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_diar-server"))
-        .args(["--addr", "127.0.0.1:0", "--no-metrics", "--log-format", "json", "--log", "info"])
-        .args(["--shutdown-grace", "300ms", "--drain-timeout", &format!("{DRAIN_TIMEOUT_S}s")])
-        .arg("--models")
-        .arg(models)
-        .env("RAYON_NUM_THREADS", "1")
-        .env_remove("DIAR_AUTH_TOKEN")
-        .env_remove("DIAR_ADMIN_TOKEN")
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn diar-server");
-    let stderr = child.stderr.take().unwrap();
-    let (tx, lines) = mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            if tx.send(line).is_err() {
-                break;
-            }
-        }
-    });
-    Server { child, lines }
+    let drain = format!("{DRAIN_TIMEOUT_S}s");
+    spawn(models, &["--no-metrics", "--shutdown-grace", "300ms", "--drain-timeout", &drain])
 }
 
 /// Options that make every re-plan slow (4096 latents × 50 DDIM steps: about 0.3 s in release).

@@ -26,7 +26,7 @@ async fn invalid_arguments_name_the_field() {
     assert_status(act(&mut c, &id, &[]).await, bad, "observation: is empty");
     assert_status(act(&mut c, "", &OBS).await, bad, "episode_id: must not be empty");
 
-    let start = |o: pb::EpisodeOptions| pb::StartEpisodeRequest { model: String::new(), seed: None, options: Some(o) };
+    let start = |o: pb::EpisodeOptions| pb::StartEpisodeRequest { model: String::new(), seed: None, options: Some(o), ..Default::default() };
     let cases: Vec<(pb::EpisodeOptions, &str)> = vec![
         (pb::EpisodeOptions { sampler: Some("euler".into()), ..Default::default() }, "options.sampler"),
         (pb::EpisodeOptions { num_samples: Some(0), ..Default::default() }, "options.num_samples"),

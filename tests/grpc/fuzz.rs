@@ -330,7 +330,7 @@ async fn run_call(
     let result: Result<(), tonic::Status> = match call {
         Call::Start { model, seed, options } => {
             let r = c
-                .start_episode(pb::StartEpisodeRequest { model: model.clone(), seed: *seed, options: options.clone() })
+                .start_episode(pb::StartEpisodeRequest { model: model.clone(), seed: *seed, options: options.clone(), ..Default::default() })
                 .await;
             r.map(|r| live.push(r.into_inner().episode_id))
         }

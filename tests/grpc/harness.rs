@@ -213,7 +213,7 @@ pub async fn cuttable_proxy(target: SocketAddr) -> (SocketAddr, oneshot::Sender<
 
 /// Starts an episode on the default model.
 pub async fn start_episode(c: &mut PolicyServiceClient<Channel>, seed: u64, options: pb::EpisodeOptions) -> String {
-    c.start_episode(pb::StartEpisodeRequest { model: String::new(), seed: Some(seed), options: Some(options) })
+    c.start_episode(pb::StartEpisodeRequest { model: String::new(), seed: Some(seed), options: Some(options), ..Default::default() })
         .await
         .expect("start episode")
         .into_inner()

@@ -40,7 +40,7 @@ async fn episode_round_trip() {
     let server = TestServer::start(|_| {}).await;
     let mut c = server.policy().await;
     let started = c
-        .start_episode(pb::StartEpisodeRequest { model: "tiny".into(), seed: Some(3), options: Some(plain_options()) })
+        .start_episode(pb::StartEpisodeRequest { model: "tiny".into(), seed: Some(3), options: Some(plain_options()), ..Default::default() })
         .await
         .unwrap()
         .into_inner();
@@ -122,7 +122,7 @@ async fn modes_and_seeds() {
         ..Default::default()
     };
     let started =
-        c.start_episode(pb::StartEpisodeRequest { model: String::new(), seed: None, options: Some(opts) }).await;
+        c.start_episode(pb::StartEpisodeRequest { model: String::new(), seed: None, options: Some(opts), ..Default::default() }).await;
     let o = started.unwrap().into_inner().options.unwrap();
     assert_eq!((o.sampler.as_deref(), o.sampler_steps, o.extra_steps, o.eta), (Some("ddpm"), Some(50), Some(2), None));
     assert_eq!((o.max_resamples, o.min_steps_between, o.check_after_plan), (Some(1), Some(2), Some(false)));

@@ -52,7 +52,7 @@ async fn a_streamed_episode_ends_with_the_stream() {
     let server = TestServer::start(|_| {}).await;
     let mut c = server.policy().await;
     let first = pb::EpisodeRequest {
-        start: Some(pb::StartEpisodeRequest { model: "tiny".into(), seed: Some(4), options: None }),
+        start: Some(pb::StartEpisodeRequest { model: "tiny".into(), seed: Some(4), options: None, ..Default::default() }),
         observation: OBS.to_vec(),
         ..Default::default()
     };

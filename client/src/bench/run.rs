@@ -45,7 +45,12 @@ impl Run {
     }
 
     pub(super) fn start_request(&self, seed: u64) -> pb::StartEpisodeRequest {
-        pb::StartEpisodeRequest { model: self.cfg.model.clone(), seed: Some(seed), options: Some(self.cfg.options.clone()) }
+        pb::StartEpisodeRequest {
+            model: self.cfg.model.clone(),
+            seed: Some(seed),
+            options: Some(self.cfg.options.clone()),
+            resumable: false,
+        }
     }
 
     /// Whether the `k`-th episode (0-based) of a task is abandoned.

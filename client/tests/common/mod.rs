@@ -73,6 +73,7 @@ pub fn start(seed: u64, mode: &str) -> pb::StartEpisodeRequest {
         model: String::new(),
         seed: Some(seed),
         options: Some(pb::EpisodeOptions { mode: Some(mode.into()), ..Default::default() }),
+        ..Default::default()
     }
 }
 

@@ -8,7 +8,7 @@ fn store() -> (EpisodeStore, Arc<EpisodeEntry>) {
     let model = Arc::new(load_model(&dir, false, &candle_core::Device::Cpu).unwrap());
     let store = EpisodeStore::new(4, Duration::from_secs(60), Metrics::new().unwrap());
     let options = model.planner.defaults().clone();
-    let entry = store.start(model, options, 7).unwrap();
+    let entry = store.start(model, options, 7, None).unwrap();
     (store, entry)
 }
 
@@ -23,9 +23,9 @@ fn decide(entry: &EpisodeEntry, obs: &[f32]) -> StepOutcome {
         queue_time: Duration::ZERO,
         batch_size: 1,
         replayed: false,
+        resume_token: None,
     };
-    entry.record(&mut core, obs, &out);
-    out
+    entry.record(&mut core, obs, out)
 }
 
 /// The `diar_episodes_active` sample in the exposition text.
@@ -52,7 +52,7 @@ fn the_active_gauge_ends_at_the_table_size_under_concurrent_starts_ends_and_reap
                 let (store, model, options) = (&store, &model, &options);
                 s.spawn(move || {
                     for i in 0..200u64 {
-                        let e = store.start(Arc::clone(model), options.clone(), t << 32 | i).unwrap();
+                        let e = store.start(Arc::clone(model), options.clone(), t << 32 | i, None).unwrap();
                         match i % 3 {
                             0 => drop(store.remove(&e.id, "ended")),
                             1 => drop(store.reap()),

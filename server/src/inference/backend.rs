@@ -84,8 +84,9 @@ pub(super) fn decide(steps: &[StepRef<'_>], metrics: &Metrics) -> Vec<Result<Ste
                         batch_size: compute.len(),
                         replayed: false,
                         decision,
+                        resume_token: None,
                     };
-                    s.item.entry.record(&mut guards[g], &s.item.observation, &out);
+                    let out = s.item.entry.record(&mut guards[g], &s.item.observation, out);
                     let d = &out.decision;
                     metrics.step(d.replanned, d.resamples, d.q_spread, out.server_time);
                     let (step, batch) = (out.step, out.batch_size);

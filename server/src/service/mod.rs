@@ -28,6 +28,7 @@ use crate::episodes::EpisodeStore;
 use crate::inference::WorkerPool;
 use crate::metrics::Metrics;
 use crate::registry::Registry;
+use crate::resume::Resumer;
 use crate::status::ServeError;
 
 /// Everything the services share.
@@ -41,6 +42,8 @@ pub struct Shared {
     pub episodes: EpisodeStore,
     /// Inference workers.
     pub worker: WorkerPool,
+    /// Seals and opens resume tokens (`None` without `--resume-key-file`).
+    pub resumer: Option<Arc<Resumer>>,
     /// Metrics.
     pub metrics: Metrics,
     /// Set once the first model load finished.

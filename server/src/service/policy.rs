@@ -64,6 +64,18 @@ impl PolicyService for PolicySvc {
         .await
     }
 
+    async fn resume_episode(
+        &self,
+        req: Request<pb::ResumeEpisodeRequest>,
+    ) -> Result<Response<pb::StartEpisodeResponse>, Status> {
+        let (state, arrival, r) = self.open(req);
+        unary(state, "ResumeEpisode", arrival, Needs::NewWork, async move {
+            let (entry, _) = step::resume(state, &r.resume_token)?;
+            Ok(convert::start_response(&entry, state.registry.is_default(&entry.model.name), state.episodes.ttl()))
+        })
+        .await
+    }
+
     async fn act(&self, req: Request<pb::ActRequest>) -> Result<Response<pb::ActResponse>, Status> {
         let (state, arrival, r) = self.open(req);
         unary(state, "Act", arrival, Needs::Models, async move {

@@ -18,11 +18,41 @@ pub(crate) fn start(
     r: pb::StartEpisodeRequest,
     options_field: &str,
 ) -> Result<Arc<EpisodeEntry>, ServeError> {
+    let resume = match (r.resumable, &state.resumer) {
+        (false, _) => None,
+        (true, Some(r)) => Some(Arc::clone(r)),
+        (true, None) => return Err(ServeError::ResumeDisabled),
+    };
     let model = state.registry.resolve(&r.model)?;
     let (options, seed) = convert::start_options(&model, r.options.as_ref(), r.seed, options_field)?;
-    let entry = state.episodes.start(Arc::clone(&model), options, seed)?;
+    let entry = state.episodes.start(Arc::clone(&model), options, seed, resume)?;
     tracing::debug!(episode = %entry.id, model = %model.name, version = %model.version, seed, "episode started");
     Ok(entry)
+}
+
+/// Resumes the episode `token` holds (the caller has checked that new work is accepted); `true`
+/// when it was live here already in that state. Every attempt is counted by outcome.
+pub(crate) fn resume(state: &Shared, token: &[u8]) -> Result<(Arc<EpisodeEntry>, bool), ServeError> {
+    let Some(resumer) = &state.resumer else {
+        state.metrics.resume(crate::resume::outcome(&ServeError::ResumeDisabled));
+        return Err(ServeError::ResumeDisabled);
+    };
+    let result = (|| {
+        let st = resumer.open(token)?;
+        let model = state.registry.resolve(&st.model).map_err(|_| ServeError::VersionNotLoaded {
+            model: st.model.clone(),
+            version: st.model_version.clone(),
+            serving: "no model by that name".into(),
+        })?;
+        let parts = convert::restore(&model, st, token)?;
+        state.episodes.resume(model, parts, Arc::clone(resumer))
+    })();
+    resumer.count(&result, result.as_ref().is_ok_and(|r| r.1));
+    if let Ok((entry, live)) = &result {
+        tracing::info!(episode = %entry.id, model = %entry.model.name, version = %entry.model.version,
+            step = crate::episodes::lock(&entry.stats).counters.steps, already_live = live, "episode resumed");
+    }
+    result
 }
 
 /// Decides one call's steps; each step's episode with its result, in order.

@@ -133,24 +133,27 @@ async fn handle(
 ) -> Result<Option<pb::ActResponse>, ServeError> {
     let entry = match owned {
         None => {
-            let entry = match (m.start, m.episode_id.is_empty()) {
-                (Some(start), true) => {
-                    state.check(Needs::NewWork)?;
-                    step::start(state, start, "start.options")?
-                }
-                (None, false) => state.episodes.get(&m.episode_id)?,
-                (Some(_), false) => {
-                    return Err(ServeError::invalid(
-                        "episode_id",
-                        "the first message sets start or episode_id, not both",
-                    ));
-                }
-                (None, true) => {
-                    return Err(ServeError::invalid(
-                        "start",
-                        "the first message must start an episode (start) or name one (episode_id)",
-                    ));
-                }
+            let sources = [m.start.is_some(), !m.episode_id.is_empty(), !m.resume_token.is_empty()];
+            if sources.iter().filter(|&&b| b).count() > 1 {
+                return Err(ServeError::invalid(
+                    "episode_id",
+                    "the first message sets one of start, episode_id or resume_token",
+                ));
+            }
+            let entry = if let Some(start) = m.start {
+                state.check(Needs::NewWork)?;
+                step::start(state, start, "start.options")?
+            } else if !m.resume_token.is_empty() {
+                state.check(Needs::NewWork)?;
+                step::resume(state, &m.resume_token)?.0
+            } else if !m.episode_id.is_empty() {
+                state.episodes.get(&m.episode_id)?
+            } else {
+                return Err(ServeError::invalid(
+                    "start",
+                    "the first message must start an episode (start), name one (episode_id) or resume one \
+                     (resume_token)",
+                ));
             };
             *owned = Some(Owned { state: Arc::clone(state), entry: Arc::clone(&entry), reason: "stream_dropped" });
             if m.observation.is_empty() {
@@ -161,6 +164,9 @@ async fn handle(
         Some(o) => {
             if m.start.is_some() {
                 return Err(ServeError::invalid("start", "only the first message may start an episode"));
+            }
+            if !m.resume_token.is_empty() {
+                return Err(ServeError::invalid("resume_token", "only the first message may resume an episode"));
             }
             if !m.episode_id.is_empty() && m.episode_id != o.entry.id {
                 return Err(ServeError::invalid("episode_id", "names a different episode than this stream's"));
