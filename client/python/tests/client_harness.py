@@ -8,7 +8,8 @@ instead when ``DIAR_REQUIRE_SERVER=1`` is set (CI sets it, so a missing binary c
 silently): see :func:`missing` and :func:`need_module`.
 
 One server is shared by every test module of the process (:func:`shared_server`), so no
-conftest.py is needed; :func:`start_server` starts extra ones (e.g. with ``--auth-token``).
+conftest.py is needed; :func:`start_server` starts extra ones (e.g. with ``--auth-token``;
+``models=`` shares one model directory between several, ``env=`` adds environment variables).
 """
 
 from __future__ import annotations
@@ -75,8 +76,9 @@ def _models_dir() -> Path:
 
 
 class Server:
-    def __init__(self, proc: subprocess.Popen, addr: str, models: Path, log: Path):
+    def __init__(self, proc: subprocess.Popen, addr: str, models: Path, log: Path, owns_models: bool = True):
         self.proc, self.addr, self.models, self.log = proc, addr, models, log
+        self.owns_models = owns_models
 
     def stop(self) -> None:
         if self.proc.poll() is None:
@@ -86,26 +88,44 @@ class Server:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(timeout=5)
-        shutil.rmtree(self.models, ignore_errors=True)
+        if self.owns_models:
+            shutil.rmtree(self.models, ignore_errors=True)
+        else:
+            shutil.rmtree(self.log.parent, ignore_errors=True)
 
 
-def start_server(*extra_args: str) -> Server:
-    """Starts ``diar-server`` on a free loopback port and waits until it is SERVING."""
+def models_dir() -> Path:
+    """A fresh model directory holding the tiny test bundle (the caller removes it), for
+    ``start_server(models=...)``."""
+    return _models_dir()
+
+
+def start_server(*extra_args: str, models: Path | None = None, env: dict[str, str] | None = None) -> Server:
+    """Starts ``diar-server`` on a free loopback port and waits until it is SERVING.
+
+    ``models``: serve this model directory (shared, not removed by :meth:`Server.stop`; the
+    log goes to a directory of its own) instead of a fresh copy of the test bundle. ``env``:
+    extra environment variables of the server process."""
     binary = server_bin()
     if not binary.is_file():
         missing(f"diar-server binary not found at {binary} "
                 "(cargo build --release -p diar-server, or set DIAR_SERVER_BIN)")
     from diar_sim.client import DiarClient
 
-    models = _models_dir()
+    owns_models = models is None
+    if owns_models:
+        models = _models_dir()
+        logdir = models
+    else:
+        logdir = Path(tempfile.mkdtemp(prefix="diar-client-test-log-"))
     last_err = None
     for _ in range(3):  # a port taken between free_port and bind: try another
         addr = f"127.0.0.1:{free_port()}"
-        log = models / "server.log"
+        log = logdir / "server.log"
         with open(log, "wb") as out:
             proc = subprocess.Popen(
                 [str(binary), "--addr", addr, "--models", str(models), "--no-metrics", "--log", "warn", *extra_args],
-                stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "RUST_BACKTRACE": "1"},
+                stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "RUST_BACKTRACE": "1", **(env or {})},
             )
         client = DiarClient(addr, deadline=2.0, retries=0)
         try:
@@ -115,7 +135,7 @@ def start_server(*extra_args: str) -> Server:
                     break
                 try:
                     if client.health() == "SERVING":
-                        return Server(proc, addr, models, log)
+                        return Server(proc, addr, models, log, owns_models)
                 except Exception as e:  # noqa: BLE001 - still starting
                     last_err = e
                 time.sleep(0.05)
@@ -125,7 +145,7 @@ def start_server(*extra_args: str) -> Server:
             proc.kill()
             proc.wait(timeout=5)
         last_err = f"{last_err}; server log:\n{log.read_text(errors='replace')[-3000:]}"
-    shutil.rmtree(models, ignore_errors=True)
+    shutil.rmtree(models if owns_models else logdir, ignore_errors=True)
     raise RuntimeError(f"diar-server did not become SERVING: {last_err}")
 
 

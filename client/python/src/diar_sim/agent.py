@@ -20,6 +20,11 @@ episode); ``VectorDiarAgent`` drives ``n`` envs with one ActBatch call per step:
 Each agent records, per step, the client-observed latency (seconds), the replan reason and the
 server time, in ``agent.latencies`` / ``agent.reasons`` / ``agent.server_us`` (reset with the
 episode; the vector agent records one latency per ActBatch call and a (n,) reasons row per step).
+
+``resumable=True`` with ``fallbacks=["host-b:50051", ...]`` makes the episodes survive the loss
+of a server: a step that fails with UNAVAILABLE is decided again, transparently, on the next
+server from the episode's resume token (see :class:`~diar_sim.session.PolicySession`). The
+next episode starts on the server the last one ended on; ``agent.failovers`` counts the moves.
 """
 
 from __future__ import annotations
@@ -40,6 +45,43 @@ def _flat_obs(obs):
     return obs
 
 
+class _Targets:
+    """An agent's servers: the primary client and the fallbacks (clients made from strings are
+    the agent's). Each new session starts on the target the previous one ended on."""
+
+    def __init__(self, client: DiarClient, fallbacks: Sequence[DiarClient | str], resumable: bool):
+        if isinstance(fallbacks, str):
+            fallbacks = [fallbacks]
+        if fallbacks and not resumable:
+            raise ValueError("fallbacks need resumable=True (only a resumable episode can move)")
+        self.resumable = resumable
+        self.owned = [client.with_target(f) for f in fallbacks if isinstance(f, str)]
+        made = iter(self.owned)
+        self.clients = [client, *(next(made) if isinstance(f, str) else f for f in fallbacks)]
+        self.current = 0
+        self.failovers = 0
+
+    def session_args(self) -> dict:
+        """PolicySession's client and failover keywords, starting at the current target."""
+        i, cs = self.current, self.clients
+        if not self.resumable:
+            return {"client": cs[0]}
+        return {"client": cs[i], "resumable": True, "fallbacks": cs[i + 1:] + cs[:i]}
+
+    def replaced(self, session: PolicySession | None) -> None:
+        """Records where ``session`` (done, about to be replaced) ended and its failovers."""
+        if session is None:
+            return
+        self.failovers += session.failovers
+        for k, c in enumerate(self.clients):
+            if c is session.client:
+                self.current = k
+
+    def close(self) -> None:
+        for c in self.owned:
+            c.close()
+
+
 class DiarAgent:
     """One episode at a time over ``Act`` (``mode="unary"``) or one stream per episode
     (``mode="stream"``).
@@ -51,14 +93,19 @@ class DiarAgent:
             defaults).
         mode: ``"unary"`` or ``"stream"``.
         timeout: per-step deadline in seconds (default: the client's).
+        resumable: start resumable episodes (servers with ``--resume-key-file``).
+        fallbacks: servers (clients or ``host:port``) to continue on when one is UNAVAILABLE
+            (needs ``resumable``).
     """
 
     def __init__(self, client: DiarClient | str, model: str = "", options=None, mode: str = "unary",
-                 timeout: float | None = None):
+                 timeout: float | None = None, *, resumable: bool = False,
+                 fallbacks: Sequence[DiarClient | str] = ()):
         if mode not in ("unary", "stream"):
             raise ValueError("DiarAgent mode must be 'unary' or 'stream' (VectorDiarAgent uses ActBatch)")
         self._owns_client = isinstance(client, str)
         self.client = DiarClient(client) if isinstance(client, str) else client
+        self._targets = _Targets(self.client, fallbacks, resumable)
         self.model = model
         self.options = make_options(options)
         self.mode = mode
@@ -77,8 +124,10 @@ class DiarAgent:
         """Ends the current episode (if any) and starts a new one with ``seed``."""
         self.end()
         self._clear()
-        self.session = PolicySession(self.client, model=self.model, seed=seed, options=self.options,
-                                     mode=self.mode, timeout=self.timeout).start()
+        self._targets.replaced(self.session)
+        self.session = None
+        self.session = PolicySession(**self._targets.session_args(), model=self.model, seed=seed,
+                                     options=self.options, mode=self.mode, timeout=self.timeout).start()
 
     def act(self, obs) -> np.ndarray:
         """The action for ``obs`` (starts an episode first if none is running)."""
@@ -102,6 +151,11 @@ class DiarAgent:
     def episode_id(self) -> str | None:
         return self.session.episode_id if self.session is not None else None
 
+    @property
+    def failovers(self) -> int:
+        """Failovers of every episode so far (resumable agents)."""
+        return self._targets.failovers + (self.session.failovers if self.session is not None else 0)
+
     def end(self):
         """Ends the running episode; returns its EpisodeSummary (``None`` if none ran)."""
         if self.session is not None and self.session.active:
@@ -113,6 +167,7 @@ class DiarAgent:
         try:
             self.end()
         finally:
+            self._targets.close()
             if self._owns_client:
                 self.client.close()
 
@@ -131,12 +186,15 @@ class VectorDiarAgent:
 
     ``reset(seeds)`` starts ``len(seeds)`` fresh episodes (this can change ``n``);
     ``reset(seeds, indices=[...])`` restarts only those slots (for auto-resetting vector envs).
+    ``resumable`` and ``fallbacks``: as :class:`DiarAgent`.
     """
 
     def __init__(self, client: DiarClient | str, n: int, model: str = "", options=None,
-                 timeout: float | None = None):
+                 timeout: float | None = None, *, resumable: bool = False,
+                 fallbacks: Sequence[DiarClient | str] = ()):
         self._owns_client = isinstance(client, str)
         self.client = DiarClient(client) if isinstance(client, str) else client
+        self._targets = _Targets(self.client, fallbacks, resumable)
         self.n = n
         self.model = model
         self.options = make_options(options)
@@ -163,8 +221,10 @@ class VectorDiarAgent:
         self._clear()
         if seeds is not None and not np.isscalar(seeds):
             self.n = len(seeds)
-        self.session = PolicySession(self.client, model=self.model, seed=seeds, options=self.options,
-                                     mode="batch", n=self.n, timeout=self.timeout).start()
+        self._targets.replaced(self.session)
+        self.session = None
+        self.session = PolicySession(**self._targets.session_args(), model=self.model, seed=seeds,
+                                     options=self.options, mode="batch", n=self.n, timeout=self.timeout).start()
 
     def act(self, obs) -> np.ndarray:
         if self.session is None or not self.session.active:
@@ -190,6 +250,11 @@ class VectorDiarAgent:
     def episode_ids(self) -> list[str]:
         return list(self.session.episode_ids) if self.session is not None else []
 
+    @property
+    def failovers(self) -> int:
+        """Failovers of every batch of episodes so far (resumable agents)."""
+        return self._targets.failovers + (self.session.failovers if self.session is not None else 0)
+
     def end(self):
         if self.session is not None and self.session.active:
             self.summaries = self.session.end()
@@ -200,6 +265,7 @@ class VectorDiarAgent:
         try:
             self.end()
         finally:
+            self._targets.close()
             if self._owns_client:
                 self.client.close()
 

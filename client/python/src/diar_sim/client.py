@@ -27,6 +27,11 @@ Behaviour
   ``code``, ``details`` and ``method``. :class:`InvalidArgument` also has ``field``: the server
   starts such messages with the offending field (``"observation: has 3 values, ..."``).
 * **Auth.** ``token=`` sends ``authorization: Bearer <token>`` on every call.
+* **Resumable episodes.** ``start_episode(..., resumable=True)`` (a server with
+  ``--resume-key-file``) returns a ``resume_token``, and so does every ActResponse of the
+  episode; :meth:`DiarClient.resume_episode` continues the episode from its latest token on any
+  server with the same bundle and key. ``session(resumable=True, fallbacks=[...])`` keeps the
+  tokens and fails over to the next server when one becomes UNAVAILABLE (:mod:`.failover`).
 
 Sessions (:meth:`DiarClient.session`, or :class:`PolicySession` directly) run one episode
 (``mode="unary"``: StartEpisode, Act per step, EndEpisode; ``mode="stream"``: one
@@ -120,6 +125,7 @@ class DiarClient:
         self.backoff = backoff
         self.max_backoff = max_backoff
         self.resource_exhausted_retries = resource_exhausted_retries
+        self._token = token
         self._metadata = (("authorization", f"Bearer {token}"),) if token else None
         self._owns_channel = channel is None
         if channel is None:
@@ -139,6 +145,13 @@ class DiarClient:
         self._rng = random.Random()
 
     # -- plumbing --
+    def with_target(self, target: str) -> DiarClient:
+        """A new client of ``target`` with this client's deadline, retries, backoff and token
+        (its own channel: close it when done)."""
+        return DiarClient(target, deadline=self.deadline, retries=self.retries, token=self._token,
+                          backoff=self.backoff, max_backoff=self.max_backoff,
+                          resource_exhausted_retries=self.resource_exhausted_retries)
+
     def close(self) -> None:
         if self._owns_channel:
             self.channel.close()
@@ -219,11 +232,22 @@ class DiarClient:
 
     # -- episodes --
     def start_episode(self, model: str = "", seed: int | None = None, options=None,
-                      timeout=None) -> pb.StartEpisodeResponse:
-        req = pb.StartEpisodeRequest(model=model, options=make_options(options))
+                      timeout=None, resumable: bool = False) -> pb.StartEpisodeResponse:
+        """StartEpisode. ``resumable=True`` asks for resume tokens (the response's and every
+        ActResponse's ``resume_token``); FAILED_PRECONDITION on a server without a resume key."""
+        req = pb.StartEpisodeRequest(model=model, options=make_options(options), resumable=bool(resumable))
         if seed is not None:
             req.seed = int(seed)
         return self._call("StartEpisode", self._policy.StartEpisode, req, timeout)
+
+    def resume_episode(self, token: bytes, timeout=None) -> pb.StartEpisodeResponse:
+        """ResumeEpisode: continues a resumable episode from its latest ``resume_token`` (on
+        this or any server with the same bundle version and resume key); it keeps its id.
+        Raises :class:`PermissionDenied` for an altered or foreign token,
+        :class:`FailedPrecondition` for an expired one (or an unknown model version, or an
+        episode live here that moved past the token)."""
+        req = pb.ResumeEpisodeRequest(resume_token=bytes(token))
+        return self._call("ResumeEpisode", self._policy.ResumeEpisode, req, timeout)
 
     def act(self, episode_id: str, observation, step: int | None = None, timeout=None) -> pb.ActResponse:
         req = pb.ActRequest(episode_id=episode_id, observation=obs_list(observation))
@@ -273,6 +297,9 @@ class DiarClient:
 
     # -- sessions --
     def session(self, model: str = "", seed=None, options=None, mode: str = "unary", n: int = 1,
-                timeout=None) -> PolicySession:
-        """A :class:`PolicySession` (not started yet; use it as a context manager)."""
-        return PolicySession(self, model=model, seed=seed, options=options, mode=mode, n=n, timeout=timeout)
+                timeout=None, *, resumable: bool = False,
+                fallbacks: Sequence[DiarClient | str] = ()) -> PolicySession:
+        """A :class:`PolicySession` (not started yet; use it as a context manager).
+        ``resumable`` and ``fallbacks``: see :class:`PolicySession`."""
+        return PolicySession(self, model=model, seed=seed, options=options, mode=mode, n=n, timeout=timeout,
+                             resumable=resumable, fallbacks=fallbacks)

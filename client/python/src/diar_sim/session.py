@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .errors import DiarError, NotFound
+from .errors import DiarError, NotFound, Unavailable
+from .failover import Targets, resume_all, with_failover
 from .options import make_options, obs_list
 from .proto import policy_pb2 as pb
 from .stream import StreamCall
@@ -41,17 +43,35 @@ class PolicySession:
     ``seed`` is an int (batch: a list of ``n`` ints, or one int: slot i gets ``seed + i``) or
     ``None`` (the server draws one). ``timeout`` is the per-step deadline (default: the
     client's).
+
+    ``resumable=True`` starts resumable episodes (the servers need ``--resume-key-file``, the
+    same one and the same bundles) and keeps each episode's latest ``resume_token`` in
+    :attr:`resume_tokens`. When a call fails with UNAVAILABLE (the server died or is shutting
+    down), the session moves to the next of the primary ``client`` and the ``fallbacks``
+    (clients or ``host:port`` strings; round robin), continues its episodes there from their
+    tokens (ResumeEpisode; stream mode: a new stream whose first message carries the token and
+    the observation) and decides the failed step again with the same step index: the caller
+    gets the ActResponse the lost server would have given. Each target is tried once per failed
+    call (the current one last); when all fail, the original :class:`Unavailable` is raised.
+    :attr:`client` is the current target's client, :attr:`failovers` counts the moves. A
+    session that is not resumable never fails over.
     """
 
     MODES = ("unary", "stream", "batch")
 
     def __init__(self, client: DiarClient, model: str = "", seed=None, options=None, mode: str = "unary",
-                 n: int = 1, timeout=None):
+                 n: int = 1, timeout=None, *, resumable: bool = False,
+                 fallbacks: Sequence[DiarClient | str] = ()):
         if mode not in self.MODES:
             raise ValueError(f"mode must be one of {self.MODES}, got {mode!r}")
         if n < 1 or (mode != "batch" and n != 1):
             raise ValueError("n must be 1, or >= 1 in batch mode")
+        if fallbacks and not resumable:
+            raise ValueError("fallbacks need resumable=True (only a resumable episode can move)")
         self.client = client
+        self.resumable = bool(resumable)
+        self.targets = Targets(client, fallbacks)
+        self.failovers = 0
         self.model_name = model
         self.mode = mode
         self.n = n
@@ -70,9 +90,11 @@ class PolicySession:
         self.episode_ids: list[str] = []
         self.steps: list[int] = []
         self.started: list[pb.StartEpisodeResponse | None] = []
+        self.resume_tokens: list[bytes] = []
         self.summary: pb.EpisodeSummary | list[pb.EpisodeSummary] | None = None
         self.last: pb.ActResponse | list[pb.ActResponse] | None = None
         self._stream: StreamCall | None = None
+        self._stream_resume: bytes | None = None  # the next stream message resumes from this token
         self._active = False
 
     # -- lifecycle --
@@ -103,6 +125,16 @@ class PolicySession:
         return self.steps[0] if self.steps else 0
 
     @property
+    def target(self) -> str:
+        """The current target (``host:port``): the primary's, or a fallback's after a failover."""
+        return self.client.target
+
+    @property
+    def resume_token(self) -> bytes:
+        """The episode's latest resume token (unary/stream; empty when not resumable)."""
+        return self.resume_tokens[0] if self.resume_tokens else b""
+
+    @property
     def seed(self):
         if self.mode == "batch":
             return [s.seed if s is not None else None for s in self.started] or self._seeds
@@ -110,7 +142,7 @@ class PolicySession:
         return st.seed if st is not None else self._seeds[0]
 
     def _start_request(self, seed) -> pb.StartEpisodeRequest:
-        req = pb.StartEpisodeRequest(model=self.model_name, options=self.options)
+        req = pb.StartEpisodeRequest(model=self.model_name, options=self.options, resumable=self.resumable)
         if seed is not None:
             req.seed = seed
         return req
@@ -119,22 +151,52 @@ class PolicySession:
         if self._active:
             raise RuntimeError("the session is already started")
         self.summary, self.last = None, None
+        self.client = self.targets.current
         if self.mode == "stream":
-            self.episode_ids, self.steps, self.started = [""], [0], [None]
-            self._stream = StreamCall(self.client, stream_timeout=None)
+            self.episode_ids, self.steps, self.started, self.resume_tokens = [""], [0], [None], [b""]
+            self._stream, self._stream_resume = StreamCall(self.client, stream_timeout=None), None
         else:
-            self.episode_ids, self.steps, self.started = [], [], []
-            try:
-                for s in self._seeds:
-                    r = self.client.start_episode(self.model_name, seed=s, options=self.options)
-                    self.started.append(r)
-                    self.episode_ids.append(r.episode_id)
-                    self.steps.append(0)
-            except BaseException:
-                self._end_ids(self.episode_ids)
-                raise
+            with_failover(self, self._start_all, lambda client: None)
         self._active = True
         return self
+
+    def _start_all(self) -> None:
+        """StartEpisode of every slot on the current target (all or nothing)."""
+        self.episode_ids, self.steps, self.started, self.resume_tokens = [], [], [], []
+        try:
+            for s in self._seeds:
+                r = self._start_one(s)
+                self.started.append(r)
+                self.episode_ids.append(r.episode_id)
+                self.steps.append(0)
+                self.resume_tokens.append(r.resume_token)
+        except BaseException:
+            self._end_ids(self.episode_ids)
+            raise
+
+    def _start_one(self, seed) -> pb.StartEpisodeResponse:
+        if self.resumable:
+            return self.client.start_episode(self.model_name, seed=seed, options=self.options, resumable=True)
+        return self.client.start_episode(self.model_name, seed=seed, options=self.options)
+
+    def _switch_to(self, index: int) -> None:
+        """Makes target ``index`` current (called by the failover after a reattach there)."""
+        self.targets.index = index
+        self.client = self.targets.client(index)
+        self.failovers += 1
+
+    def _resume_all(self, client: DiarClient) -> None:
+        resume_all(self, client)
+
+    def _reopen_stream(self, client: DiarClient) -> None:
+        """A new stream on ``client`` whose first message resumes from the latest token (or,
+        before the first answer, starts the episode again)."""
+        if self.steps[0] > 0 and not self.resume_tokens[0]:
+            raise DiarError("no resume token to continue the stream from", method="StreamEpisode")
+        if self._stream is not None:
+            self._stream.cancel()
+        self._stream = StreamCall(client, stream_timeout=None)
+        self._stream_resume = self.resume_tokens[0] or None
 
     def restart(self, index: int = 0, seed=_DEFAULT) -> pb.StartEpisodeResponse:
         """Ends slot ``index``'s episode and starts a fresh one there (unary and batch modes)."""
@@ -143,12 +205,16 @@ class PolicySession:
         if not self._active:
             raise RuntimeError("the session is not started")
         seed = self._seeds[index] if seed is _DEFAULT else seed
+        return with_failover(self, lambda: self._restart_slot(index, seed), self._resume_all)
+
+    def _restart_slot(self, index: int, seed) -> pb.StartEpisodeResponse:
         try:
             self.client.end_episode(self.episode_ids[index])
         except NotFound:
             pass
-        r = self.client.start_episode(self.model_name, seed=seed, options=self.options)
+        r = self._start_one(seed)
         self.started[index], self.episode_ids[index], self.steps[index] = r, r.episode_id, 0
+        self.resume_tokens[index] = r.resume_token
         return r
 
     def act(self, observation, timeout=None):
@@ -158,30 +224,46 @@ class PolicySession:
             raise RuntimeError("the session is not started (use it as a context manager or call start())")
         timeout = self.timeout if timeout is None else timeout
         if self.mode == "unary":
-            r = self.client.act(self.episode_ids[0], observation, step=self.steps[0], timeout=timeout)
+            r = with_failover(self, lambda: self.client.act(self.episode_ids[0], observation, step=self.steps[0],
+                                                            timeout=timeout), self._resume_all)
             self.steps[0] += 1
+            rs = [r]
         elif self.mode == "stream":
-            msg = pb.EpisodeRequest(observation=obs_list(observation), step=self.steps[0])
-            if self.steps[0] == 0:
-                msg.start.CopyFrom(self._start_request(self._seeds[0]))
-            r = self._stream.send(msg, timeout)
+            r = with_failover(self, lambda: self._stream_step(obs_list(observation), timeout), self._reopen_stream)
             if not self.episode_ids[0]:
                 self.episode_ids[0] = r.episode_id
             self.steps[0] += 1
+            rs = [r]
         else:
-            r = self.client.act_batch(self.episode_ids, observation, steps=self.steps, timeout=timeout)
+            r = rs = with_failover(self, lambda: self.client.act_batch(self.episode_ids, observation, steps=self.steps,
+                                                                       timeout=timeout), self._resume_all)
             for i in range(self.n):
                 self.steps[i] += 1
+        if self.resumable:
+            self.resume_tokens = [x.resume_token for x in rs]
         self.last = r
+        return r
+
+    def _stream_step(self, observation: list[float], timeout) -> pb.ActResponse:
+        msg = pb.EpisodeRequest(observation=observation, step=self.steps[0])
+        if self._stream_resume is not None:
+            msg.resume_token = self._stream_resume
+        elif self.steps[0] == 0:
+            msg.start.CopyFrom(self._start_request(self._seeds[0]))
+        r = self._stream.send(msg, timeout)
+        self._stream_resume = None
         return r
 
     def get_summary(self):
         """Counters so far (GetEpisode) without ending (batch: a list)."""
         if self.mode == "batch":
-            return [self.client.get_episode(e) for e in self.episode_ids]
+            return with_failover(self, lambda: [self.client.get_episode(e) for e in self.episode_ids],
+                                 self._resume_all)
         if not self.episode_id:
             raise RuntimeError("no episode yet (stream mode starts it with the first act)")
-        return self.client.get_episode(self.episode_id)
+        if self.mode == "stream":
+            return self.client.get_episode(self.episode_id)
+        return with_failover(self, lambda: self.client.get_episode(self.episode_id), self._resume_all)
 
     def end(self):
         """Ends the episode(s) and returns the summary (batch: a list); also kept in
@@ -189,19 +271,46 @@ class PolicySession:
         if not self._active:
             return self.summary
         self._active = False
-        if self.mode == "stream":
+        try:
+            if self.mode == "stream":
+                self.summary = self._end_stream()
+            elif self.mode == "unary":
+                self.summary = with_failover(self, lambda: self.client.end_episode(self.episode_ids[0]),
+                                             self._resume_all)
+            else:
+                self.summary = with_failover(self, lambda: [self.client.end_episode(e) for e in self.episode_ids],
+                                             self._resume_all)
+        finally:
+            self.targets.close()
+        return self.summary
+
+    def _end_stream(self) -> pb.EpisodeSummary | None:
+        """Reads the summary (GetEpisode) and half-closes the stream, which ends the episode. A
+        resumable episode whose server is gone is resumed on the next target (ResumeEpisode)
+        and ended there (EndEpisode)."""
+        if not (self.resumable and self.resume_tokens[0]):
             summary = None
             try:
                 if self.episode_id:
                     summary = self.client.get_episode(self.episode_id)
             finally:
                 self._stream.close()
-            self.summary = summary
-        elif self.mode == "unary":
-            self.summary = self.client.end_episode(self.episode_ids[0])
-        else:
-            self.summary = [self.client.end_episode(e) for e in self.episode_ids]
-        return self.summary
+            return summary
+        moved: list[DiarClient] = []
+
+        def attempt() -> pb.EpisodeSummary:
+            if moved:
+                return self.client.end_episode(self.episode_id)
+            summary = self.client.get_episode(self.episode_id)
+            self._stream.close()
+            return summary
+
+        def reattach(client: DiarClient) -> None:
+            self._stream.cancel()
+            self._resume_all(client)
+            moved.append(client)
+
+        return with_failover(self, attempt, reattach)
 
     def _end_ids(self, ids):
         for e in ids:
@@ -213,8 +322,11 @@ class PolicySession:
     def _abandon(self) -> None:
         """Frees the server-side episode(s) after an error, without raising."""
         self._active = False
-        if self.mode == "stream":
-            if self._stream is not None:
-                self._stream.cancel()
-        else:
-            self._end_ids(self.episode_ids)
+        try:
+            if self.mode == "stream":
+                if self._stream is not None:
+                    self._stream.cancel()
+            else:
+                self._end_ids(self.episode_ids)
+        finally:
+            self.targets.close()

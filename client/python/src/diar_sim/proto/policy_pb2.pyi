@@ -107,28 +107,40 @@ class ModelInfo(_message.Message):
     def __init__(self, name: _Optional[str] = ..., version: _Optional[str] = ..., obs_dim: _Optional[int] = ..., act_dim: _Optional[int] = ..., horizon: _Optional[int] = ..., latent_dim: _Optional[int] = ..., action_low: _Optional[_Iterable[float]] = ..., action_high: _Optional[_Iterable[float]] = ..., defaults: _Optional[_Union[EpisodeOptions, _Mapping]] = ..., diffusion_steps: _Optional[int] = ..., is_default: _Optional[bool] = ..., random_weights: _Optional[bool] = ..., dataset: _Optional[str] = ..., manifest_sha256: _Optional[str] = ..., loaded_at_unix_ms: _Optional[int] = ..., kind: _Optional[str] = ..., algorithm: _Optional[str] = ...) -> None: ...
 
 class StartEpisodeRequest(_message.Message):
-    __slots__ = ("model", "seed", "options")
+    __slots__ = ("model", "seed", "options", "resumable")
     MODEL_FIELD_NUMBER: _ClassVar[int]
     SEED_FIELD_NUMBER: _ClassVar[int]
     OPTIONS_FIELD_NUMBER: _ClassVar[int]
+    RESUMABLE_FIELD_NUMBER: _ClassVar[int]
     model: str
     seed: int
     options: EpisodeOptions
-    def __init__(self, model: _Optional[str] = ..., seed: _Optional[int] = ..., options: _Optional[_Union[EpisodeOptions, _Mapping]] = ...) -> None: ...
+    resumable: bool
+    def __init__(self, model: _Optional[str] = ..., seed: _Optional[int] = ..., options: _Optional[_Union[EpisodeOptions, _Mapping]] = ..., resumable: _Optional[bool] = ...) -> None: ...
+
+class ResumeEpisodeRequest(_message.Message):
+    __slots__ = ("resume_token",)
+    RESUME_TOKEN_FIELD_NUMBER: _ClassVar[int]
+    resume_token: bytes
+    def __init__(self, resume_token: _Optional[bytes] = ...) -> None: ...
 
 class StartEpisodeResponse(_message.Message):
-    __slots__ = ("episode_id", "model", "seed", "options", "idle_ttl_ms")
+    __slots__ = ("episode_id", "model", "seed", "options", "idle_ttl_ms", "resume_token", "resume_token_ttl_ms")
     EPISODE_ID_FIELD_NUMBER: _ClassVar[int]
     MODEL_FIELD_NUMBER: _ClassVar[int]
     SEED_FIELD_NUMBER: _ClassVar[int]
     OPTIONS_FIELD_NUMBER: _ClassVar[int]
     IDLE_TTL_MS_FIELD_NUMBER: _ClassVar[int]
+    RESUME_TOKEN_FIELD_NUMBER: _ClassVar[int]
+    RESUME_TOKEN_TTL_MS_FIELD_NUMBER: _ClassVar[int]
     episode_id: str
     model: ModelInfo
     seed: int
     options: EpisodeOptions
     idle_ttl_ms: int
-    def __init__(self, episode_id: _Optional[str] = ..., model: _Optional[_Union[ModelInfo, _Mapping]] = ..., seed: _Optional[int] = ..., options: _Optional[_Union[EpisodeOptions, _Mapping]] = ..., idle_ttl_ms: _Optional[int] = ...) -> None: ...
+    resume_token: bytes
+    resume_token_ttl_ms: int
+    def __init__(self, episode_id: _Optional[str] = ..., model: _Optional[_Union[ModelInfo, _Mapping]] = ..., seed: _Optional[int] = ..., options: _Optional[_Union[EpisodeOptions, _Mapping]] = ..., idle_ttl_ms: _Optional[int] = ..., resume_token: _Optional[bytes] = ..., resume_token_ttl_ms: _Optional[int] = ...) -> None: ...
 
 class ActRequest(_message.Message):
     __slots__ = ("episode_id", "observation", "step")
@@ -141,7 +153,7 @@ class ActRequest(_message.Message):
     def __init__(self, episode_id: _Optional[str] = ..., observation: _Optional[_Iterable[float]] = ..., step: _Optional[int] = ...) -> None: ...
 
 class ActResponse(_message.Message):
-    __slots__ = ("action", "replanned", "replan_reason", "v_current", "v_future", "q_best", "plan_step", "server_time_us", "resamples", "q_spread", "step", "episode_id", "model_version", "queue_time_us", "batch_size", "replayed")
+    __slots__ = ("action", "replanned", "replan_reason", "v_current", "v_future", "q_best", "plan_step", "server_time_us", "resamples", "q_spread", "step", "episode_id", "model_version", "queue_time_us", "batch_size", "replayed", "resume_token")
     ACTION_FIELD_NUMBER: _ClassVar[int]
     REPLANNED_FIELD_NUMBER: _ClassVar[int]
     REPLAN_REASON_FIELD_NUMBER: _ClassVar[int]
@@ -158,6 +170,7 @@ class ActResponse(_message.Message):
     QUEUE_TIME_US_FIELD_NUMBER: _ClassVar[int]
     BATCH_SIZE_FIELD_NUMBER: _ClassVar[int]
     REPLAYED_FIELD_NUMBER: _ClassVar[int]
+    RESUME_TOKEN_FIELD_NUMBER: _ClassVar[int]
     action: _containers.RepeatedScalarFieldContainer[float]
     replanned: bool
     replan_reason: ReplanReason
@@ -174,7 +187,8 @@ class ActResponse(_message.Message):
     queue_time_us: int
     batch_size: int
     replayed: bool
-    def __init__(self, action: _Optional[_Iterable[float]] = ..., replanned: _Optional[bool] = ..., replan_reason: _Optional[_Union[ReplanReason, str]] = ..., v_current: _Optional[float] = ..., v_future: _Optional[float] = ..., q_best: _Optional[float] = ..., plan_step: _Optional[int] = ..., server_time_us: _Optional[int] = ..., resamples: _Optional[int] = ..., q_spread: _Optional[float] = ..., step: _Optional[int] = ..., episode_id: _Optional[str] = ..., model_version: _Optional[str] = ..., queue_time_us: _Optional[int] = ..., batch_size: _Optional[int] = ..., replayed: _Optional[bool] = ...) -> None: ...
+    resume_token: bytes
+    def __init__(self, action: _Optional[_Iterable[float]] = ..., replanned: _Optional[bool] = ..., replan_reason: _Optional[_Union[ReplanReason, str]] = ..., v_current: _Optional[float] = ..., v_future: _Optional[float] = ..., q_best: _Optional[float] = ..., plan_step: _Optional[int] = ..., server_time_us: _Optional[int] = ..., resamples: _Optional[int] = ..., q_spread: _Optional[float] = ..., step: _Optional[int] = ..., episode_id: _Optional[str] = ..., model_version: _Optional[str] = ..., queue_time_us: _Optional[int] = ..., batch_size: _Optional[int] = ..., replayed: _Optional[bool] = ..., resume_token: _Optional[bytes] = ...) -> None: ...
 
 class ActBatchRequest(_message.Message):
     __slots__ = ("requests",)
@@ -189,16 +203,18 @@ class ActBatchResponse(_message.Message):
     def __init__(self, responses: _Optional[_Iterable[_Union[ActResponse, _Mapping]]] = ...) -> None: ...
 
 class EpisodeRequest(_message.Message):
-    __slots__ = ("start", "episode_id", "observation", "step")
+    __slots__ = ("start", "episode_id", "observation", "step", "resume_token")
     START_FIELD_NUMBER: _ClassVar[int]
     EPISODE_ID_FIELD_NUMBER: _ClassVar[int]
     OBSERVATION_FIELD_NUMBER: _ClassVar[int]
     STEP_FIELD_NUMBER: _ClassVar[int]
+    RESUME_TOKEN_FIELD_NUMBER: _ClassVar[int]
     start: StartEpisodeRequest
     episode_id: str
     observation: _containers.RepeatedScalarFieldContainer[float]
     step: int
-    def __init__(self, start: _Optional[_Union[StartEpisodeRequest, _Mapping]] = ..., episode_id: _Optional[str] = ..., observation: _Optional[_Iterable[float]] = ..., step: _Optional[int] = ...) -> None: ...
+    resume_token: bytes
+    def __init__(self, start: _Optional[_Union[StartEpisodeRequest, _Mapping]] = ..., episode_id: _Optional[str] = ..., observation: _Optional[_Iterable[float]] = ..., step: _Optional[int] = ..., resume_token: _Optional[bytes] = ...) -> None: ...
 
 class GetEpisodeRequest(_message.Message):
     __slots__ = ("episode_id",)
@@ -241,7 +257,7 @@ class LatencyStats(_message.Message):
     def __init__(self, count: _Optional[int] = ..., mean_us: _Optional[float] = ..., min_us: _Optional[int] = ..., p50_us: _Optional[int] = ..., p90_us: _Optional[int] = ..., p99_us: _Optional[int] = ..., max_us: _Optional[int] = ...) -> None: ...
 
 class EpisodeSummary(_message.Message):
-    __slots__ = ("episode_id", "model", "model_version", "seed", "steps", "replans", "replans_by_reason", "resamples", "plans", "latency", "replan_latency", "plain_latency", "duration_ms")
+    __slots__ = ("episode_id", "model", "model_version", "seed", "steps", "replans", "replans_by_reason", "resamples", "plans", "latency", "replan_latency", "plain_latency", "duration_ms", "resumes")
     EPISODE_ID_FIELD_NUMBER: _ClassVar[int]
     MODEL_FIELD_NUMBER: _ClassVar[int]
     MODEL_VERSION_FIELD_NUMBER: _ClassVar[int]
@@ -255,6 +271,7 @@ class EpisodeSummary(_message.Message):
     REPLAN_LATENCY_FIELD_NUMBER: _ClassVar[int]
     PLAIN_LATENCY_FIELD_NUMBER: _ClassVar[int]
     DURATION_MS_FIELD_NUMBER: _ClassVar[int]
+    RESUMES_FIELD_NUMBER: _ClassVar[int]
     episode_id: str
     model: str
     model_version: str
@@ -268,7 +285,8 @@ class EpisodeSummary(_message.Message):
     replan_latency: LatencyStats
     plain_latency: LatencyStats
     duration_ms: int
-    def __init__(self, episode_id: _Optional[str] = ..., model: _Optional[str] = ..., model_version: _Optional[str] = ..., seed: _Optional[int] = ..., steps: _Optional[int] = ..., replans: _Optional[int] = ..., replans_by_reason: _Optional[_Union[ReplanCounts, _Mapping]] = ..., resamples: _Optional[int] = ..., plans: _Optional[int] = ..., latency: _Optional[_Union[LatencyStats, _Mapping]] = ..., replan_latency: _Optional[_Union[LatencyStats, _Mapping]] = ..., plain_latency: _Optional[_Union[LatencyStats, _Mapping]] = ..., duration_ms: _Optional[int] = ...) -> None: ...
+    resumes: int
+    def __init__(self, episode_id: _Optional[str] = ..., model: _Optional[str] = ..., model_version: _Optional[str] = ..., seed: _Optional[int] = ..., steps: _Optional[int] = ..., replans: _Optional[int] = ..., replans_by_reason: _Optional[_Union[ReplanCounts, _Mapping]] = ..., resamples: _Optional[int] = ..., plans: _Optional[int] = ..., latency: _Optional[_Union[LatencyStats, _Mapping]] = ..., replan_latency: _Optional[_Union[LatencyStats, _Mapping]] = ..., plain_latency: _Optional[_Union[LatencyStats, _Mapping]] = ..., duration_ms: _Optional[int] = ..., resumes: _Optional[int] = ...) -> None: ...
 
 class PlanRequest(_message.Message):
     __slots__ = ("model", "observation", "num_samples", "top_k", "seed", "options")

@@ -75,6 +75,11 @@ class PolicyServiceStub:
                 request_serializer=diar_dot_v1_dot_policy__pb2.EndEpisodeRequest.SerializeToString,
                 response_deserializer=diar_dot_v1_dot_policy__pb2.EpisodeSummary.FromString,
                 _registered_method=True)
+        self.ResumeEpisode = channel.unary_unary(
+                '/diar.v1.PolicyService/ResumeEpisode',
+                request_serializer=diar_dot_v1_dot_policy__pb2.ResumeEpisodeRequest.SerializeToString,
+                response_deserializer=diar_dot_v1_dot_policy__pb2.StartEpisodeResponse.FromString,
+                _registered_method=True)
         self.Plan = channel.unary_unary(
                 '/diar.v1.PolicyService/Plan',
                 request_serializer=diar_dot_v1_dot_policy__pb2.PlanRequest.SerializeToString,
@@ -147,6 +152,18 @@ class PolicyServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def ResumeEpisode(self, request, context):
+        """Continues a resumable episode from its latest resume token, on this or any other server
+        that has the same model version loaded and the same resume key: after a crash, a restart,
+        a rolling deploy or a lost replica. The episode keeps its id, and its next step decides
+        exactly what the uninterrupted episode would have decided. Resuming an id that is live on
+        this server returns it unchanged when its state is the token's (a retried ResumeEpisode),
+        and is FAILED_PRECONDITION otherwise (the live episode moved past the token: continue it).
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
     def Plan(self, request, context):
         """Stateless planning for one observation: samples latents, ranks them by min(Q1, Q2), and
         returns the candidates, the choice, the predicted state after H steps and its value.
@@ -197,6 +214,11 @@ def add_PolicyServiceServicer_to_server(servicer, server):
                     servicer.EndEpisode,
                     request_deserializer=diar_dot_v1_dot_policy__pb2.EndEpisodeRequest.FromString,
                     response_serializer=diar_dot_v1_dot_policy__pb2.EpisodeSummary.SerializeToString,
+            ),
+            'ResumeEpisode': grpc.unary_unary_rpc_method_handler(
+                    servicer.ResumeEpisode,
+                    request_deserializer=diar_dot_v1_dot_policy__pb2.ResumeEpisodeRequest.FromString,
+                    response_serializer=diar_dot_v1_dot_policy__pb2.StartEpisodeResponse.SerializeToString,
             ),
             'Plan': grpc.unary_unary_rpc_method_handler(
                     servicer.Plan,
@@ -421,6 +443,33 @@ class PolicyService:
             '/diar.v1.PolicyService/EndEpisode',
             diar_dot_v1_dot_policy__pb2.EndEpisodeRequest.SerializeToString,
             diar_dot_v1_dot_policy__pb2.EpisodeSummary.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ResumeEpisode(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/diar.v1.PolicyService/ResumeEpisode',
+            diar_dot_v1_dot_policy__pb2.ResumeEpisodeRequest.SerializeToString,
+            diar_dot_v1_dot_policy__pb2.StartEpisodeResponse.FromString,
             options,
             channel_credentials,
             insecure,
