@@ -11,7 +11,7 @@
 //! [`LoadShape`] adds pacing (a steady per-episode step rate instead of a closed loop), a ramp
 //! (episodes start spread over a period), a warm-up window kept out of the statistics, several
 //! HTTP/2 connections, and abandoned episodes (neither ended nor stepped again, for the server's
-//! idle TTL to reap). [`Probes`] samples the server's resident memory and `/metrics` gauges.
+//! idle TTL to reap), and resumable episodes that fail over to other servers. [`Probes`] samples the server's resident memory and `/metrics` gauges.
 //!
 //! A step refused with RESOURCE_EXHAUSTED (shedding) or DEADLINE_EXCEEDED is counted as an error
 //! and retried with the same step index (the server answers a retry of a step it decided late
@@ -111,11 +111,25 @@ pub struct LoadShape {
     /// stream is dropped, which frees it at once (the server counts it `stream_dropped`, or
     /// `stream_closed` when the end of its request stream arrives before the reset).
     pub abandon_every: u64,
+    /// Resumable episodes (unary mode): each answer carries a resume token, and an episode whose
+    /// server is lost resumes on one of `fallbacks` and retries its step there.
+    pub resumable: bool,
+    /// Servers (same bundles and resume key) resumable episodes fail over to.
+    pub fallbacks: Vec<String>,
 }
 
 impl Default for LoadShape {
     fn default() -> Self {
-        Self { rate: None, ramp: Duration::ZERO, warmup: Duration::ZERO, connections: 1, group: 0, abandon_every: 0 }
+        Self {
+            rate: None,
+            ramp: Duration::ZERO,
+            warmup: Duration::ZERO,
+            connections: 1,
+            group: 0,
+            abandon_every: 0,
+            resumable: false,
+            fallbacks: Vec::new(),
+        }
     }
 }
 
@@ -136,6 +150,14 @@ pub async fn bench_with(
     let duration = cfg.duration.min(MAX_DURATION);
     let cfg = BenchConfig { episodes, duration, steps_per_episode: cfg.steps_per_episode.max(1), ..cfg };
     let shape = LoadShape { connections: shape.connections.clamp(1, episodes), ..shape };
+    if shape.resumable && cfg.mode != BenchMode::Unary {
+        return Err(ClientError::Protocol { method: "bench", message: "resumable episodes run in unary mode".into() });
+    }
+    let fallbacks = shape
+        .fallbacks
+        .iter()
+        .map(|t| DiarClient::connect_lazy(t, client.config().clone()))
+        .collect::<Result<Vec<_>, _>>()?;
     let mut clients = vec![client.clone()];
     for _ in 1..shape.connections {
         let c: ClientConfig = client.config().clone();
@@ -143,7 +165,7 @@ pub async fn bench_with(
     }
     let t0 = Instant::now();
     let (target, dim, until) = (client.target().to_string(), info.obs_dim as usize, t0 + duration);
-    let run = Arc::new(Run { target, cfg, shape, dim, t0, until, calls: AtomicU64::new(0) });
+    let run = Arc::new(Run { target, cfg, shape, dim, t0, until, calls: AtomicU64::new(0), fallbacks });
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let watcher = probes.any().then(|| tokio::spawn(probes.clone().watch(t0, stop_rx)));
 

@@ -124,6 +124,13 @@ impl DiarClient {
         self.call("StartEpisode", &self.policy, req, None, |mut c, r| async move { c.start_episode(r).await }).await
     }
 
+    /// Continues a resumable episode from its latest resume token (on any server with its bundle
+    /// version and the same resume key).
+    pub async fn resume_episode(&self, resume_token: Vec<u8>) -> Result<pb::StartEpisodeResponse> {
+        let req = pb::ResumeEpisodeRequest { resume_token };
+        self.call("ResumeEpisode", &self.policy, req, None, |mut c, r| async move { c.resume_episode(r).await }).await
+    }
+
     /// One step of an episode (`timeout` overrides the deadline).
     pub async fn act(&self, req: pb::ActRequest, timeout: Option<Duration>) -> Result<pb::ActResponse> {
         self.call("Act", &self.policy, req, timeout, |mut c, r| async move { c.act(r).await }).await

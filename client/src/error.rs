@@ -177,6 +177,13 @@ impl ClientError {
         self.code().map(code_name).unwrap_or("CLIENT_ERROR")
     }
 
+    /// Whether the server is gone for this call: UNAVAILABLE (no connection, or shutting down),
+    /// or CANCELLED that the client did not ask for (tonic's report of a connection that closed
+    /// mid-call). A resumable episode moves to another server on these.
+    pub fn server_lost(&self) -> bool {
+        matches!(self.code(), Some(Code::Unavailable | Code::Cancelled))
+    }
+
     /// The field named by an INVALID_ARGUMENT, if any.
     pub fn field(&self) -> Option<&str> {
         match self {

@@ -156,6 +156,14 @@ struct ShapeArgs {
     /// stream is dropped, and the server frees it at once). 0: none.
     #[arg(long, default_value_t = 0)]
     abandon_every: u64,
+    /// Resumable episodes (unary mode): every answer carries a resume token, and an episode
+    /// whose server is lost resumes on a --fallback and retries its step there.
+    #[arg(long)]
+    resumable: bool,
+    /// A server (same bundles and --resume-key-file) resumable episodes fail over to; repeat
+    /// for several, tried in order.
+    #[arg(long = "fallback", value_name = "HOST:PORT", requires = "resumable")]
+    fallbacks: Vec<String>,
     /// Sample this process's resident memory (/proc/PID/status VmRSS): the server's pid.
     #[arg(long)]
     server_pid: Option<u32>,
@@ -191,6 +199,8 @@ impl ShapeArgs {
             connections: self.connections,
             group: self.group,
             abandon_every: self.abandon_every,
+            resumable: self.resumable,
+            fallbacks: self.fallbacks.clone(),
         };
         let every = secs("sample-every", self.sample_every)?.max(Duration::from_millis(50));
         let probes = Probes { server_pid: self.server_pid, metrics, every, settle: secs("settle", self.settle)? };

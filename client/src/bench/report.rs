@@ -51,6 +51,10 @@ pub(super) fn report(
         "latency": summary_json(&total.lat),
         "latency_replan": summary_json(&total.lat_replan),
         "latency_plain": summary_json(&total.lat_plain),
+        "resumable": shape.resumable,
+        "failovers": total.failovers,
+        "latency_failover": summary_json(&total.lat_failover),
+        "episodes_lost": total.episodes_lost,
         "errors": errors,
         "errors_by_code": total.errors,
         "replans": total.replans,
@@ -86,7 +90,8 @@ pub fn format(r: &Value) -> String {
         f(&r["steps_per_s"]),
         r["mean_server_batch"].as_f64().map(|b| format!("{b:.2}")).unwrap_or("-".into()),
     );
-    for (label, key) in [("per call", "latency"), ("re-plans", "latency_replan"), ("plain", "latency_plain")] {
+    let keys = [("per call", "latency"), ("re-plans", "latency_replan"), ("plain", "latency_plain"), ("failover", "latency_failover")];
+    for (label, key) in keys {
         if let Some(l) = r[key].as_object() {
             s += &format!(
                 "latency {label}: p50 {:.3} ms  p90 {:.3} ms  p99 {:.3} ms  max {:.3} ms\n",
@@ -98,6 +103,9 @@ pub fn format(r: &Value) -> String {
         }
     }
     s += &format!("errors {}: {}\nreplans: {}\n", r["errors"], r["errors_by_code"], r["replans"]);
+    if r["resumable"].as_bool() == Some(true) {
+        s += &format!("resumable: failovers {}  episodes lost {}\n", r["failovers"], r["episodes_lost"]);
+    }
     let srv = &r["server"];
     if let Some(m) = srv["rss_kib"].as_object() {
         s += &format!(

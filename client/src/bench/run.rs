@@ -19,6 +19,8 @@ pub(super) struct Run {
     pub(super) t0: Instant,
     pub(super) until: Instant,
     pub(super) calls: AtomicU64,
+    /// Where resumable episodes fail over to.
+    pub(super) fallbacks: Vec<crate::DiarClient>,
 }
 
 impl Run {
@@ -49,7 +51,7 @@ impl Run {
             model: self.cfg.model.clone(),
             seed: Some(seed),
             options: Some(self.cfg.options.clone()),
-            resumable: false,
+            resumable: self.shape.resumable,
         }
     }
 

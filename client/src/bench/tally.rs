@@ -14,6 +14,11 @@ pub(super) struct Tally {
     pub(super) lat: Latencies,
     pub(super) lat_replan: Latencies,
     pub(super) lat_plain: Latencies,
+    /// Steps that moved their episode to another server (resumable episodes).
+    pub(super) lat_failover: Latencies,
+    pub(super) failovers: u64,
+    /// Episodes that ended with a failed step (not counting the one a failover retried).
+    pub(super) episodes_lost: u64,
     pub(super) calls: u64,
     pub(super) warmup_calls: u64,
     pub(super) steps: u64,
@@ -54,11 +59,20 @@ impl Tally {
         }
     }
 
+    /// One step that failed over to another server and was answered there after `took`.
+    pub(super) fn failed_over(&mut self, took: Duration) {
+        self.failovers += 1;
+        self.lat_failover.push(took);
+    }
+
     /// Adds another task's counts.
     pub(super) fn merge(&mut self, o: Tally) {
         self.lat.merge(o.lat);
         self.lat_replan.merge(o.lat_replan);
         self.lat_plain.merge(o.lat_plain);
+        self.lat_failover.merge(o.lat_failover);
+        self.failovers += o.failovers;
+        self.episodes_lost += o.episodes_lost;
         self.calls += o.calls;
         self.warmup_calls += o.warmup_calls;
         self.steps += o.steps;

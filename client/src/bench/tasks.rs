@@ -106,6 +106,9 @@ fn retried(e: &ClientError) -> bool {
 
 /// Task `task` of `tasks` in unary mode: one Act call per step.
 pub(super) async fn unary(client: DiarClient, run: Arc<Run>, task: u64, tasks: u64) -> Tally {
+    if run.shape.resumable {
+        return resumable(client, run, task, tasks).await;
+    }
     let mut w = Task::start(run, task, tasks).await;
     'episodes: while w.run.running() {
         let Some((started, abandon)) = w.open(client.start_episode(w.start_request())).await else { continue };
@@ -124,6 +127,7 @@ pub(super) async fn unary(client: DiarClient, run: Arc<Run>, task: u64, tasks: u
                 Err(e) => {
                     w.failed(&e).await;
                     if !retried(&e) {
+                        w.t.episodes_lost += 1;
                         let _ = client.end_episode(&id).await;
                         continue 'episodes;
                     }
@@ -131,6 +135,43 @@ pub(super) async fn unary(client: DiarClient, run: Arc<Run>, task: u64, tasks: u
             }
         }
         w.close(1, abandon, client.end_episode(&id)).await;
+    }
+    w.t
+}
+
+/// Unary mode with resumable episodes ([`crate::Episode`]): a step whose server is lost resumes
+/// on a fallback and is answered there; its latency is counted apart.
+async fn resumable(client: DiarClient, run: Arc<Run>, task: u64, tasks: u64) -> Tally {
+    let mut w = Task::start(run, task, tasks).await;
+    'episodes: while w.run.running() {
+        let open = client.resumable_episode(w.start_request(), w.run.fallbacks.clone());
+        let Some((mut ep, abandon)) = w.open(open).await else { continue };
+        let mut obs = w.observation();
+        while ep.step() < w.run.cfg.steps_per_episode && w.next_call().await {
+            let (at, moved) = (Instant::now(), ep.failovers());
+            match ep.act(&obs).await {
+                Ok(r) => {
+                    if ep.failovers() > moved {
+                        w.t.failed_over(at.elapsed());
+                    }
+                    w.answered(at, std::slice::from_ref(&r));
+                    obs = w.observation();
+                }
+                Err(e) => {
+                    w.failed(&e).await;
+                    if !retried(&e) {
+                        w.t.episodes_lost += 1;
+                        continue 'episodes;
+                    }
+                }
+            }
+        }
+        if abandon {
+            w.t.episodes_abandoned += 1;
+            ep.abandon();
+            continue;
+        }
+        w.close(1, false, ep.end()).await;
     }
     w.t
 }
