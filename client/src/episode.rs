@@ -17,11 +17,25 @@ impl DiarClient {
         Ok(Episode::new(vec![self.clone()], started))
     }
 
-    /// Starts a resumable episode on this server that fails over to `fallbacks` (servers with
-    /// the same bundles and resume key) when its server is lost.
+    /// Starts a resumable episode on this server (or, when it is lost, on the first of
+    /// `fallbacks` that answers) that fails over to the others (servers with the same bundles and
+    /// resume key) when its server is lost.
     pub async fn resumable_episode(&self, start: pb::StartEpisodeRequest, fallbacks: Vec<DiarClient>) -> Result<Episode> {
-        let started = self.start_episode(pb::StartEpisodeRequest { resumable: true, ..start }).await?;
-        Ok(Episode::new([vec![self.clone()], fallbacks].concat(), started))
+        let targets = [vec![self.clone()], fallbacks].concat();
+        let start = pb::StartEpisodeRequest { resumable: true, ..start };
+        let mut lost = None;
+        for (i, t) in targets.iter().enumerate() {
+            match t.start_episode(start.clone()).await {
+                Ok(started) => {
+                    let mut ep = Episode::new(targets, started);
+                    ep.current = i;
+                    return Ok(ep);
+                }
+                Err(e) if e.server_lost() => lost = lost.or(Some(e)),
+                Err(e) => return Err(e),
+            }
+        }
+        Err(lost.expect("at least one target was tried. This is a bug."))
     }
 }
 

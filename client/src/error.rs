@@ -178,10 +178,11 @@ impl ClientError {
     }
 
     /// Whether the server is gone for this call: UNAVAILABLE (no connection, or shutting down),
-    /// or CANCELLED that the client did not ask for (tonic's report of a connection that closed
-    /// mid-call). A resumable episode moves to another server on these.
+    /// or CANCELLED / UNKNOWN, which the server never answers itself and tonic reports for a
+    /// connection that closed or reset mid-call. A resumable episode moves to another server on
+    /// these (safe even when the lost server had decided the step: it is decided again, the same).
     pub fn server_lost(&self) -> bool {
-        matches!(self.code(), Some(Code::Unavailable | Code::Cancelled))
+        matches!(self.code(), Some(Code::Unavailable | Code::Cancelled | Code::Unknown))
     }
 
     /// The field named by an INVALID_ARGUMENT, if any.
