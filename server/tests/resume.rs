@@ -100,8 +100,10 @@ async fn run_then_kill(models: &Path, key_file: &str, k: usize) -> (String, Vec<
     a.child.kill().unwrap();
     a.wait_exit(Duration::from_secs(5));
     let gone = act(&mut c, &started.episode_id, k).await.unwrap_err();
-    // tonic reports the dead connection as CANCELLED ("connection closed") or UNAVAILABLE.
-    assert!(matches!(gone.code(), Code::Unavailable | Code::Cancelled), "the killed server is gone: {gone:?}");
+    // tonic reports the dead connection as UNAVAILABLE, CANCELLED ("connection closed") or
+    // UNKNOWN (a reset mid-call), depending on when the kill lands.
+    let lost = matches!(gone.code(), Code::Unavailable | Code::Cancelled | Code::Unknown);
+    assert!(lost, "the killed server is gone: {gone:?}");
     (started.episode_id, token)
 }
 

@@ -22,7 +22,8 @@ pub struct EpisodeSnapshot {
     pub plan: Option<PlanSnapshot>,
     /// The counters (`steps` is the index the next step gets).
     pub counters: EpisodeCounters,
-    /// The latents kept for `revaluation.reuse_steps` (`None` when none are kept).
+    /// The latents kept for `revaluation.reuse_steps` while the next step may still re-rank them
+    /// (`None` otherwise).
     pub kept: Option<KeptSnapshot>,
 }
 
@@ -67,7 +68,12 @@ impl<M: PolicyNetworks> Episode<M> {
                 executed: p.executed,
             }),
             counters: self.counters,
-            kept: self.kept.as_ref().map(|k| KeptSnapshot { step: k.step, draws: k.draws.as_ref().clone() }),
+            // Draws past their reuse window are never read again (the next fresh plan replaces
+            // them), so the snapshot leaves them out.
+            kept: self.reusable_draws().map(|draws| KeptSnapshot {
+                step: self.kept.as_ref().map_or(0, |k| k.step),
+                draws: draws.as_ref().clone(),
+            }),
         }
     }
 }
@@ -121,14 +127,7 @@ impl<M: PolicyNetworks> Planner<M> {
                 Ok(KeptDraws { step: k.step, draws: Arc::new(k.draws) })
             })
             .transpose()?;
-        Ok(Episode {
-            planner: Arc::clone(self),
-            options,
-            noise: SeededNoise::from_state(&noise),
-            plan,
-            counters,
-            kept,
-        })
+        Ok(Episode { planner: Arc::clone(self), options, noise: SeededNoise::from_state(&noise), plan, counters, kept })
     }
 }
 
