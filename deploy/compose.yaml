@@ -2,6 +2,8 @@
 #   docker compose -f deploy/compose.yaml up --build
 # gRPC on 127.0.0.1:50051, metrics on :9464, Prometheus on :9090, Grafana on :3000
 # (anonymous viewer; dashboard "DIAR policy server"). See deploy/README.md.
+# First make the resume key (once; the server runs as uid 10001, which must be able to read it):
+#   openssl rand -hex 32 > deploy/resume.key
 name: diar
 
 services:
@@ -21,6 +23,10 @@ services:
       DIAR_COMPUTE_THREADS: "2"
       DIAR_SHUTDOWN_GRACE: 2s
       DIAR_DRAIN_TIMEOUT: 10s
+      # Resumable episodes can outlive a restart of the container: the key file from the secret
+      # below (docs/operations.md#resumable-episodes).
+      DIAR_RESUME_KEY_FILE: /run/secrets/resume_key
+    secrets: [resume_key]
     # To serve your own bundles instead of the baked one (reload: `docker compose kill -s SIGHUP diar-server`):
     # volumes:
     #   - ../models:/models:ro
@@ -65,6 +71,11 @@ services:
 
 networks:
   diar: {}
+
+secrets:
+  # deploy/resume.key: at least 32 bytes, see the top of this file. Keep it out of version control.
+  resume_key:
+    file: ./resume.key
 
 volumes:
   prometheus-data: {}

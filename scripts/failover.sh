@@ -53,7 +53,7 @@ server_bin=${DIAR_SERVER_BIN:-$target_dir/release/diar-server}
 client_bin=$target_dir/release/diar-client
 mkdir -p "$out"
 key="$out/resume.key"
-head -c 32 /dev/urandom >"$key"
+head -c 64 /dev/urandom >"$key"
 port_b=$((port + 2))
 
 pids=()

@@ -6,7 +6,8 @@
 //! answer. When its server is lost ([`ClientError::server_lost`]), it resumes on the next of its
 //! targets (the fallbacks in order, the first server again last) and sends the failed step again,
 //! with the same index and observation: the caller gets the answer the lost server would have
-//! given.
+//! given. When the server reached does not hold the episode ([`ClientError::episode_not_here`]:
+//! another process behind the same address), it resumes there first.
 
 use crate::{ClientError, DiarClient, Result, pb};
 
@@ -93,7 +94,7 @@ impl Episode {
             match self.client().act(req.clone(), None).await {
                 Ok(r) => break r,
                 // Each move tries every other target; a step gets as many moves as there are.
-                Err(e) if e.server_lost() && !self.token.is_empty() && moves < self.targets.len() => {
+                Err(e) if (e.server_lost() || e.episode_not_here()) && !self.token.is_empty() && moves < self.targets.len() => {
                     moves += 1;
                     self.fail_over(e).await?;
                 }
@@ -107,11 +108,14 @@ impl Episode {
         Ok(r)
     }
 
-    /// Resumes the episode on the next target that takes its token: the others in order, then the
-    /// current one again (a server restarted at the same address). `lost` when none does.
+    /// Resumes the episode on the next target that takes its token: after a lost server, the
+    /// others in order, then the current one again (a server restarted at the same address);
+    /// after a NOT_FOUND ([`ClientError::episode_not_here`]: another process behind the same
+    /// address), the current one first. `lost` when none does.
     async fn fail_over(&mut self, lost: ClientError) -> Result<()> {
         let n = self.targets.len();
-        for k in 1..=n {
+        let first = if lost.episode_not_here() { 0 } else { 1 };
+        for k in first..first + n {
             let i = (self.current + k) % n;
             if let Ok(r) = self.targets[i].resume_episode(self.token.clone()).await
                 && r.episode_id == self.id

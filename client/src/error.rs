@@ -185,6 +185,14 @@ impl ClientError {
         matches!(self.code(), Some(Code::Unavailable | Code::Cancelled | Code::Unknown))
     }
 
+    /// Whether the server reached does not hold the episode although it may continue it: NOT_FOUND
+    /// for an episode that is unknown there (another replica behind the same address, a restart),
+    /// freed by the idle TTL, at shutdown or with its stream; not one ended by EndEpisode.
+    pub fn episode_not_here(&self) -> bool {
+        const NOT_HERE: [&str; 4] = ["(unknown)", "(expired after the idle TTL)", "(ended at shutdown)", "(ended with its stream)"];
+        matches!(self, Self::NotFound { message, .. } if message.starts_with("episode ") && NOT_HERE.iter().any(|w| message.ends_with(w)))
+    }
+
     /// The field named by an INVALID_ARGUMENT, if any.
     pub fn field(&self) -> Option<&str> {
         match self {
@@ -211,6 +219,19 @@ mod tests {
         let e = ClientError::from_status("Act", &tonic::Status::aborted("x"));
         assert!(matches!(e, ClientError::Status { code: Code::Aborted, .. }));
         assert_eq!(e.to_string(), "Act: ABORTED: x");
+    }
+
+    #[test]
+    fn lost_servers_and_episodes_held_elsewhere() {
+        let nf = |m: &str| ClientError::from_status("Act", &tonic::Status::not_found(m));
+        assert!(nf("episode \"ab\" not found (unknown)").episode_not_here());
+        assert!(nf("episode \"ab\" not found (expired after the idle TTL)").episode_not_here());
+        assert!(!nf("episode \"ab\" not found (ended)").episode_not_here(), "EndEpisode is final");
+        assert!(!nf("model \"x\" not found").episode_not_here());
+        for code in [Code::Unavailable, Code::Cancelled, Code::Unknown] {
+            assert!(ClientError::from_status("Act", &tonic::Status::new(code, "x")).server_lost());
+        }
+        assert!(!nf("episode \"ab\" not found (unknown)").server_lost());
     }
 
     #[test]

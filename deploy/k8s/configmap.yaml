@@ -1,6 +1,7 @@
 # diar-server settings as DIAR_* variables (envFrom in deployment.yaml). Each is one flag of
 # `diar-server --help`; see docs/operations.md#configuration. They override the image's ENV.
-# Tokens (DIAR_AUTH_TOKEN, DIAR_ADMIN_TOKEN) belong in a Secret, not here.
+# Tokens (DIAR_AUTH_TOKEN, DIAR_ADMIN_TOKEN) belong in a Secret, not here; so does the resume key,
+# a file from the Secret diar-resume-key (DIAR_RESUME_KEY_FILE is set in deployment.yaml).
 apiVersion: v1
 kind: ConfigMap
 metadata:
@@ -27,5 +28,8 @@ data:
   # up to DIAR_DRAIN_TIMEOUT for in-flight calls. terminationGracePeriodSeconds must exceed both.
   DIAR_SHUTDOWN_GRACE: 5s
   DIAR_DRAIN_TIMEOUT: 20s
+  # How long a resume token stays valid (checked by the pod that resumes it: node clocks must
+  # agree to well under it). Episodes idle or cut off longer than this cannot move any more.
+  DIAR_RESUME_TOKEN_TTL: 1h
   DIAR_LOG_FORMAT: json
   DIAR_LOG: info

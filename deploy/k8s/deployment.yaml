@@ -1,5 +1,6 @@
-# diar-server pods. Episodes live in one pod's memory: see service.yaml and
-# docs/operations.md#episodes-and-replicas before scaling or rolling out.
+# diar-server pods. Episodes live in one pod's memory; resumable ones move to another pod with the
+# same resume key (secret.yaml) and bundles when theirs goes away. See service.yaml,
+# docs/operations.md#episodes-and-replicas and #rolling-deploy before scaling or rolling out.
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -33,6 +34,8 @@ spec:
         runAsNonRoot: true
         runAsUser: 10001
         runAsGroup: 10001
+        # Group owner of the mounted resume key (mode 0440 below), so that uid 10001 can read it.
+        fsGroup: 10001
         seccompProfile:
           type: RuntimeDefault
       containers:
@@ -47,6 +50,15 @@ spec:
             - secretRef:
                 name: diar-server-tokens
                 optional: true
+          env:
+            # The resume key, a file from the Secret diar-resume-key (secret.yaml); every replica
+            # reads the same one. Required: a pod without it refuses to start.
+            - name: DIAR_RESUME_KEY_FILE
+              value: /etc/diar/resume/key
+          volumeMounts:
+            - name: resume-key
+              mountPath: /etc/diar/resume
+              readOnly: true
           # Models: the image bakes models/ into /models. To serve bundles from a volume instead,
           # add a read-only volumeMount at /models (a PVC or an image volume) and reload each pod
           # after changing it (docs/operations.md#reload).
@@ -89,3 +101,11 @@ spec:
             readOnlyRootFilesystem: true
             capabilities:
               drop: ["ALL"]
+      volumes:
+        - name: resume-key
+          secret:
+            secretName: diar-resume-key
+            defaultMode: 0440
+            items:
+              - key: key
+                path: key

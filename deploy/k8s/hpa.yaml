@@ -1,5 +1,6 @@
 # CPU-based scaling. Inference is CPU-bound (workers x compute_threads cores per pod). New pods
-# only take new episodes; removing a pod ends its episodes, so scale down slowly.
+# only take new episodes (and resumed ones); removing a pod moves its resumable episodes to the
+# others and ends the rest, so scale down slowly. At least 2 replicas: one to fail over to.
 apiVersion: autoscaling/v2
 kind: HorizontalPodAutoscaler
 metadata:

@@ -1,5 +1,6 @@
-# Voluntary disruptions (node drains, upgrades) take one pod at a time; its episodes end and
-# its clients start new ones on the others (docs/operations.md#drain).
+# Voluntary disruptions (node drains, upgrades) take one pod at a time, so another pod is always
+# there: its resumable episodes resume on the others, the rest end and their clients start new
+# ones there (docs/operations.md#drain, #failover).
 apiVersion: policy/v1
 kind: PodDisruptionBudget
 metadata:

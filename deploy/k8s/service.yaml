@@ -1,6 +1,8 @@
 # ClientIP affinity sends a reconnecting client back to the pod that holds its episodes. It is
-# best effort (NAT, proxies, scale-down and rollouts break it): clients must answer NOT_FOUND on
-# an episode by starting a new one. See docs/operations.md#episodes-and-replicas.
+# best effort (NAT, proxies, scale-down and rollouts break it). Episodes that are not resumable
+# need it: their clients must answer NOT_FOUND by starting a new episode. Resumable ones continue
+# on another pod from their token, and affinity only spares them that slower step. See
+# docs/operations.md#episodes-and-replicas and #one-service-address.
 apiVersion: v1
 kind: Service
 metadata:

@@ -40,3 +40,13 @@ groups:
         annotations:
           summary: "{{ $labels.instance }} does not answer scrapes"
           runbook: docs/operations.md#drain
+      - alert: DiarResumesFailing
+        expr: |
+          sum by (instance, outcome) (
+            rate(diar_episode_resumes_total{outcome=~"forged|expired|unknown_version|no_key"}[5m])
+          ) > 0
+        for: 10m
+        labels: {severity: warning}
+        annotations:
+          summary: "{{ $labels.instance }} refuses resumes ({{ $labels.outcome }}): episodes cannot fail over to it"
+          runbook: docs/operations.md#failover

@@ -100,12 +100,14 @@ def models_dir() -> Path:
     return _models_dir()
 
 
-def start_server(*extra_args: str, models: Path | None = None, env: dict[str, str] | None = None) -> Server:
+def start_server(*extra_args: str, models: Path | None = None, env: dict[str, str] | None = None,
+                 addr: str | None = None) -> Server:
     """Starts ``diar-server`` on a free loopback port and waits until it is SERVING.
 
     ``models``: serve this model directory (shared, not removed by :meth:`Server.stop`; the
     log goes to a directory of its own) instead of a fresh copy of the test bundle. ``env``:
-    extra environment variables of the server process."""
+    extra environment variables of the server process. ``addr``: listen there (a restart at the
+    address of a killed server) instead of on a free port."""
     binary = server_bin()
     if not binary.is_file():
         missing(f"diar-server binary not found at {binary} "
@@ -118,9 +120,9 @@ def start_server(*extra_args: str, models: Path | None = None, env: dict[str, st
         logdir = models
     else:
         logdir = Path(tempfile.mkdtemp(prefix="diar-client-test-log-"))
-    last_err = None
+    last_err, fixed_addr = None, addr
     for _ in range(3):  # a port taken between free_port and bind: try another
-        addr = f"127.0.0.1:{free_port()}"
+        addr = fixed_addr or f"127.0.0.1:{free_port()}"
         log = logdir / "server.log"
         with open(log, "wb") as out:
             proc = subprocess.Popen(

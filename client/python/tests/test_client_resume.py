@@ -28,7 +28,7 @@ KILL_AT, STEPS = 7, 45  # the failover is mid-plan (horizon 30); the run crosses
 
 
 def _key(path) -> str:
-    path.write_bytes(os.urandom(32))
+    path.write_bytes(os.urandom(64))
     return str(path)
 
 
@@ -259,3 +259,28 @@ def test_non_resumable_episodes_carry_no_token_and_decide_the_same(twin_server):
             rr = [res.act(o) for o in obs]
     assert all(r.resume_token == b"" for r in rs) and all(r.resume_token for r in rr)
     assert [_decision(r) for r in rs] == [_decision(r) for r in rr]
+
+
+def test_a_server_restarted_at_the_same_address_takes_the_episode_back(models, key_file, twin_server):
+    """One address, a new process behind it (a restart, or another replica behind a load
+    balancer): the session resumes there; the episode is unknown to the new process (NOT_FOUND)
+    or the channel is still reconnecting (UNAVAILABLE), and either way it continues exactly."""
+    with _client(twin_server) as c:
+        obs = _observations(c, 20, seed=9)
+        with c.session(seed=4, options=OPTS) as twin:
+            expected = _run(twin, obs)
+    a = client_harness.start_server("--resume-key-file", key_file, models=models)
+    again = None
+    try:
+        with _client(a, retries=0) as ca, ca.session(seed=4, options=OPTS, resumable=True) as s:
+            before = _run(s, obs[:6])
+            a.proc.kill()
+            a.proc.wait(timeout=10)
+            again = client_harness.start_server("--resume-key-file", key_file, models=models, addr=a.addr)
+            after = _run(s, obs[6:])
+            assert s.failovers == 1 and s.target == a.addr
+        assert [_decision(r) for r in before + after] == [_decision(r) for r in expected]
+    finally:
+        a.stop()
+        if again is not None:
+            again.stop()

@@ -45,18 +45,15 @@ impl ResumeKey {
         Ok(Self { mac })
     }
 
-    /// The key in `path` (one trailing newline, as `echo` or a Secret editor leaves it, is not
-    /// part of the key). The file's contents never appear in an error.
+    /// The key in `path`. One trailing newline (as `echo` or an editor leaves it) is not part of
+    /// the key when what remains still has [`MIN_KEY_BYTES`]; so a 32-byte random key whose last
+    /// byte happens to be `\n` is kept whole. The file's contents never appear in an error.
     pub fn load(path: &Path) -> anyhow::Result<Self> {
-        let mut bytes =
+        let bytes =
             std::fs::read(path).with_context(|| format!("reading the resume key file {}", path.display()))?;
-        if bytes.last() == Some(&b'\n') {
-            bytes.pop();
-            if bytes.last() == Some(&b'\r') {
-                bytes.pop();
-            }
-        }
-        Self::new(&bytes).with_context(|| format!("the resume key file {}", path.display()))
+        let trimmed = bytes.strip_suffix(b"\n").map(|b| b.strip_suffix(b"\r").unwrap_or(b));
+        let key = trimmed.filter(|b| b.len() >= MIN_KEY_BYTES).unwrap_or(&bytes);
+        Self::new(key).with_context(|| format!("the resume key file {}", path.display()))
     }
 
     /// `MAGIC || payload || tag`.
@@ -125,6 +122,11 @@ mod tests {
         std::fs::write(&p, [b"k".repeat(32), b"\n".to_vec()].concat()).unwrap();
         let t = ResumeKey::load(&p).unwrap().seal(b"x");
         assert!(ResumeKey::new(&b"k".repeat(32)).unwrap().open(&t).is_ok());
+        // 32 random-looking bytes ending in a newline are all key.
+        let raw = [b"r".repeat(31), b"\n".to_vec()].concat();
+        std::fs::write(&p, &raw).unwrap();
+        let t = ResumeKey::load(&p).unwrap().seal(b"x");
+        assert!(ResumeKey::new(&raw).unwrap().open(&t).is_ok());
         std::fs::write(&p, b"short\n").unwrap();
         let err = format!("{:#}", ResumeKey::load(&p).unwrap_err());
         assert!(err.contains("at least 32") && !err.contains("short"), "{err}");

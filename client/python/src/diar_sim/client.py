@@ -128,6 +128,7 @@ class DiarClient:
         self._token = token
         self._metadata = (("authorization", f"Bearer {token}"),) if token else None
         self._owns_channel = channel is None
+        self._options = tuple(options)
         if channel is None:
             channel = grpc.insecure_channel(
                 target,
@@ -146,11 +147,16 @@ class DiarClient:
 
     # -- plumbing --
     def with_target(self, target: str) -> DiarClient:
-        """A new client of ``target`` with this client's deadline, retries, backoff and token
-        (its own channel: close it when done)."""
+        """A new client of ``target`` with this client's deadline, retries, backoff, token and
+        channel options (its own channel: close it when done). Refused for a client built on a
+        caller's ``channel`` (TLS, say): a plain channel to ``target`` would drop its security, so
+        pass a :class:`DiarClient` of the fallback instead."""
+        if not self._owns_channel:
+            raise ValueError(f"cannot derive a client of {target!r} from one built on its own channel "
+                             "(it may be TLS): pass a DiarClient for each fallback")
         return DiarClient(target, deadline=self.deadline, retries=self.retries, token=self._token,
                           backoff=self.backoff, max_backoff=self.max_backoff,
-                          resource_exhausted_retries=self.resource_exhausted_retries)
+                          resource_exhausted_retries=self.resource_exhausted_retries, options=self._options)
 
     def close(self) -> None:
         if self._owns_channel:

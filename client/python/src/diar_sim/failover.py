@@ -10,16 +10,27 @@ server would have.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, TypeVar
 
-from .errors import DiarError, Unavailable
+from .errors import DiarError, NotFound, Unavailable
 
 if TYPE_CHECKING:
     from .client import DiarClient
     from .session import PolicySession
 
 T = TypeVar("T")
+
+# A server that does not hold the episode (another replica behind the same address, a restart,
+# the idle TTL) answers NOT_FOUND with one of these reasons; EndEpisode's "(ended)" is final.
+_NOT_HERE = re.compile(r"episode .* not found \((unknown|expired after the idle TTL|ended at shutdown|ended with its stream)\)")
+
+
+def lost(e: DiarError) -> bool:
+    """Whether ``e`` says the episode's server is gone (UNAVAILABLE) or the server reached does
+    not hold the episode (NOT_FOUND: unknown, expired, ended at shutdown or with its stream)."""
+    return isinstance(e, Unavailable) or (isinstance(e, NotFound) and _NOT_HERE.search(str(e)) is not None)
 
 
 class Targets:
@@ -53,6 +64,12 @@ class Targets:
     def current(self) -> DiarClient:
         return self.client(self.index)
 
+    def current_first(self) -> list[int]:
+        """One round of indices starting with the current target (which answered NOT_FOUND:
+        another server behind the same address), then the others in order."""
+        n = len(self._specs)
+        return [(self.index + k) % n for k in range(n)]
+
     def after_current(self) -> list[int]:
         """One round of indices to try after the current target failed: the next ones in
         order, and last the current one again (a server restarted at the same address)."""
@@ -72,18 +89,21 @@ def with_failover(session: PolicySession, attempt: Callable[[], T],
                   reattach: Callable[[DiarClient], None]) -> T:
     """``attempt()``; when it raises :class:`Unavailable` and ``session`` is resumable, moves
     to each of the other targets in turn (and last the same one again): ``reattach(client)``
-    continues the session's episodes there, then ``attempt()`` runs again on it. A target whose
-    reattach fails (any :class:`DiarError`), or whose attempt is UNAVAILABLE again, is passed
-    over. Raises the first error when every target failed (its ``failover_errors`` lists the
-    others); an attempt's error other than UNAVAILABLE is raised as it is."""
+    continues the session's episodes there, then ``attempt()`` runs again on it. A NOT_FOUND
+    that says the server reached does not hold the episode (:func:`lost`: another replica behind
+    one load-balanced address, say) resumes on the same target first. A target whose reattach
+    fails (any :class:`DiarError`), or whose attempt is UNAVAILABLE again, is passed over.
+    Raises the first error when every target failed (its ``failover_errors`` lists the others);
+    any other error of an attempt is raised as it is."""
     try:
         return attempt()
-    except Unavailable as e:
-        if not session.resumable:
+    except (Unavailable, NotFound) as e:
+        if not session.resumable or not lost(e):
             raise
         first = e
     failures: list[DiarError] = []
-    for i in session.targets.after_current():
+    order = session.targets.current_first() if isinstance(first, NotFound) else session.targets.after_current()
+    for i in order:
         client = session.targets.client(i)
         try:
             reattach(client)

@@ -159,6 +159,8 @@ class PolicyServiceServicer:
         exactly what the uninterrupted episode would have decided. Resuming an id that is live on
         this server returns it unchanged when its state is the token's (a retried ResumeEpisode),
         and is FAILED_PRECONDITION otherwise (the live episode moved past the token: continue it).
+        An id this server ended by EndEpisode is not resumed here either (FAILED_PRECONDITION); one
+        freed by the idle TTL, with its stream, or by a restart is.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
