@@ -13,6 +13,7 @@
 //!   deadline shorter than a re-plan (SIGTERM against the binary: `server/tests/sigterm.rs`).
 //! * `fuzz`: property tests of request validation and bundle parsing (`PROPTEST_CASES`).
 //! * `security`: tokens on every RPC, TLS, loopback default, message size limits.
+//! * `shapes`: the AntMaze-shaped fixture bundle (29 in, 8 out, H = 20) on every transport.
 
 pub(crate) mod harness;
 
@@ -24,4 +25,5 @@ mod metrics;
 mod reload;
 mod rpc;
 mod security;
+mod shapes;
 mod stream;
