@@ -1,7 +1,7 @@
 //! `diar`: train DIAR models and inspect bundles.
 //!
 //! ```text
-//! diar train {vae|diffusion|qv|all|iql|td3bc} --dataset FILE.hdf5 --out RUN_DIR [--preset paper|cpu]
+//! diar train {vae|diffusion|qv|all|iql|td3bc} --dataset FILE.hdf5 --out RUN_DIR [--preset paper|cpu|paper-antmaze|cpu-antmaze]
 //!            [--config train.toml] [--resume] [--seed S] [--device cpu|cuda[:N]]
 //!            [--KEY VALUE]... [--set KEY=VALUE]...
 //! diar config [--preset P] [--config train.toml] [--KEY VALUE]... [--set ...] [--format json|toml]
@@ -46,7 +46,7 @@ enum StageArg {
 #[derive(clap::Args)]
 struct ConfigArgs {
     /// Hyper-parameter preset.
-    #[arg(long, default_value = "cpu", value_parser = ["paper", "cpu"])]
+    #[arg(long, default_value = "cpu", value_parser = TrainConfig::PRESETS)]
     preset: String,
     /// TOML file overriding the preset (any subset of the keys `diar config` prints).
     #[arg(long)]

@@ -1,8 +1,9 @@
-//! Training configuration: every hyper-parameter of the three stages, with the paper's values
-//! (`paper` preset, Appendix A tables) and a `cpu` preset sized for a 2-core machine; the checks
-//! of a whole configuration are in `validate`.
+//! Training configuration: every hyper-parameter of the three stages; the presets (the paper's
+//! values, a 2-core CPU budget, each for maze2d and AntMaze) are in `presets`, the checks of a
+//! whole configuration in `validate`.
 
 mod baseline;
+mod presets;
 mod validate;
 
 pub use baseline::{BaselineAlgorithm, BaselineModels, BaselineStage};
@@ -320,69 +321,6 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
-    /// The paper's hyper-parameters (Appendix A).
-    pub fn paper() -> Self {
-        let mut models = ModelsConfig { aux_denoiser_steps: 200, ..Default::default() };
-        models.schedule.steps = 500;
-        Self {
-            name: "diar".into(),
-            seed: 0,
-            data: DataConfig::default(),
-            models,
-            vae: VaeStage::default(),
-            diffusion: DiffusionStage::default(),
-            qv: QvStage::default(),
-            baseline: BaselineStage::default(),
-            planner: crate::bundle::PlannerDefaults {
-                num_samples: 500,
-                sampler: SamplerConfig::Ddpm { extra_steps: 5, variance: Variance::Beta },
-                guidance_weight: 0.0,
-                q_ascent: Default::default(),
-            },
-        }
-    }
-
-    /// Same architecture, budgets sized for a 2-core CPU (under two hours for maze2d-umaze):
-    /// fewer steps and smaller VAE batches, higher learning rates to match, strided segments for
-    /// the encoded diffusion data and the replay buffer, latents for the V target from a DDIM-10
-    /// pool, and a DDIM-10 planner default. Every deviation from `paper` is listed here.
-    pub fn cpu() -> Self {
-        let mut c = Self::paper();
-        // Measured on the 2-core machine: a batch-128 VAE step costs ~1.1-1.4 s (the biGRU over
-        // H = 30 is compute-bound), batch 64 ~0.55 s; a denoiser step ~0.06 s; a Q/V step ~0.14 s.
-        c.vae.batch = 64;
-        c.vae.max_steps = 3_000;
-        c.vae.adam.lr = 5e-4;
-        c.vae.eval_every = 250;
-        c.vae.checkpoint_every = 250;
-        c.diffusion.max_steps = 12_000;
-        c.diffusion.adam.lr = 5e-4;
-        c.diffusion.encode_stride = 8;
-        c.diffusion.eval_every = 1000;
-        c.diffusion.checkpoint_every = 1000;
-        c.qv.steps = 10_000;
-        c.qv.num_latents = 32;
-        c.qv.sampler = SamplerConfig::Ddim { steps: 10, eta: 0.0, extra_steps: 0 };
-        c.qv.pool_states = 8_192;
-        c.qv.buffer_stride = 8;
-        c.qv.lr_step_every = 4_000;
-        c.qv.eval_every = 1000;
-        c.qv.checkpoint_every = 1000;
-        c.planner.num_samples = 500;
-        c.planner.sampler = SamplerConfig::Ddim { steps: 10, eta: 0.0, extra_steps: 0 };
-        c.baseline.steps = 100_000;
-        c
-    }
-
-    /// A preset by name (`paper`, `cpu`).
-    pub fn preset(name: &str) -> Option<Self> {
-        match name {
-            "paper" => Some(Self::paper()),
-            "cpu" => Some(Self::cpu()),
-            _ => None,
-        }
-    }
-
     /// Applies `path=value` overrides (`qv.steps=500`, `vae.adam.lr=1e-4`, `data.split="cut_at_timeouts"`);
     /// the value is parsed as JSON, falling back to a string.
     pub fn apply_override(&mut self, spec: &str) -> crate::Result<()> {
