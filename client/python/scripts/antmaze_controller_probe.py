@@ -20,8 +20,8 @@ What it measures
    goal noise, 700 / 1000 steps), steered at the next cell centre of a BFS path over the map
    (the goal itself in the goal's cell). A probe of the mazes' step budgets, not D4RL's planner.
 
-The controller (:class:`TrotGait`)
-----------------------------------
+The controller (:class:`diar_sim.antmaze.gait.TrotGait`, moved into the package)
+--------------------------------------------------------------------------------
 A trot: diagonal leg pairs (1, 3) and (2, 4) in anti-phase, phase ``p = 2 pi f t + pi pair``.
 The ant is symmetric, so it walks in any direction without turning: with ``u`` the unit goal
 direction in the torso's yaw frame and ``t_k`` the direction leg k's foot moves for a positive hip
@@ -30,8 +30,9 @@ angle, hip_k tracks ``A (u . t_k) cos p`` (the stance foot moves against ``u``) 
 ``s_k`` = +1 legs 1, 4, -1 legs 2, 3). A PD law ``tau = kp (q_ref - q) - kd qdot`` turns the
 references into torques, sent as ``a = tau / 30`` clipped to [-1, 1]. Inputs: the 29-dim
 observation and the goal; state: the step counter (the gait clock), reset per episode.
-Defaults (f 1 Hz, A 0.4 rad, stance 1.1 rad, swing 0.7 rad, kp 40, kd 2) were the first guess;
-a five-point sweep (f 1.5, A 0.5, kp 60/kd 3) did not beat them on 50 trials.
+The first guess was f 1 Hz, A 0.4 rad, stance 1.1 rad, swing 0.7 rad, kp 40, kd 2; the package's
+default is now kp 60, kd 3 (about 25 % faster under D4RL's action noise with no flips; the sweep
+is in :mod:`diar_sim.antmaze.gait`'s docstring). ``--kp`` / ``--kd`` override the gains.
 """
 
 from __future__ import annotations
@@ -43,49 +44,9 @@ import time
 
 import numpy as np
 
-from diar_sim.antmaze.ant_xml import ACTUATOR_JOINTS, DT, JOINTS
+from diar_sim.antmaze.ant_xml import DT
 from diar_sim.antmaze.env import AntMazeEnv
-
-#: For each actuator (D4RL order), its joint's index in obs[7:15] / obs[21:29].
-ACT_IDX = np.array([JOINTS.index(j) for j in ACTUATOR_JOINTS])
-_PHI = np.radians([45.0, 135.0, 225.0, 315.0])  # leg k's radial direction in the torso frame
-_TAN = np.stack([-np.sin(_PHI), np.cos(_PHI)], axis=1)  # foot motion for a positive hip angle
-_ANKLE_SIGN = np.array([1.0, -1.0, -1.0, 1.0])
-_PAIR = np.array([0.0, 1.0, 0.0, 1.0])  # trot pairs (1, 3), (2, 4)
-
-
-def torso_yaw(quat) -> float:
-    """Yaw (rad) of a (w, x, y, z) quaternion."""
-    w, x, y, z = quat
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
-
-
-class TrotGait:
-    """Scripted omnidirectional trot toward a goal (see module doc). ``act(obs (29,), goal (2,))``
-    -> action (8,) in [-1, 1], D4RL actuator order."""
-
-    def __init__(self, freq: float = 1.0, amp: float = 0.4, m_stance: float = 1.1, m_swing: float = 0.7,
-                 kp: float = 40.0, kd: float = 2.0):
-        self.freq, self.amp, self.m_stance, self.m_swing, self.kp, self.kd = freq, amp, m_stance, m_swing, kp, kd
-        self.t = 0
-
-    def reset(self) -> None:
-        self.t = 0
-
-    def act(self, obs: np.ndarray, goal) -> np.ndarray:
-        d = np.asarray(goal, dtype=np.float64) - obs[:2]
-        th = torso_yaw(obs[3:7])
-        c, s = np.cos(th), np.sin(th)
-        u = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
-        u /= np.linalg.norm(u) + 1e-9
-        p = 2 * np.pi * self.freq * self.t * DT + np.pi * _PAIR
-        self.t += 1
-        ref = np.empty(8)
-        ref[0::2] = self.amp * (_TAN @ u) * np.cos(p)
-        ref[1::2] = _ANKLE_SIGN * (self.m_stance - (self.m_stance - self.m_swing) * np.maximum(0.0, -np.sin(p)))
-        tau = self.kp * (ref - obs[7:15]) - self.kd * obs[21:29]
-        return np.clip(tau[ACT_IDX] / 30.0, -1.0, 1.0)
-
+from diar_sim.antmaze.gait import TrotGait, noisy_action, open_arena_trials
 
 def env_speed(maze, steps: int, seed: int = 0) -> float:
     """Env steps/s of the bare env with uniform random actions (resets included, every 1000)."""
@@ -99,32 +60,6 @@ def env_speed(maze, steps: int, seed: int = 0) -> float:
         if (k + 1) % 1000 == 0:
             env.reset()
     return steps / (time.perf_counter() - t0)
-
-
-def open_arena_trials(trials: int, budget: int, seed: int, action_noise: float, gait: TrotGait) -> list[dict]:
-    """``trials`` episodes of the bar's protocol (module doc); one record per trial."""
-    env = AntMazeEnv(None, seed=seed)
-    rng = np.random.default_rng([seed, 1])
-    out = []
-    for i in range(trials):
-        obs, _ = env.reset()
-        r, ang = rng.uniform(2.0, 10.0), rng.uniform(0.0, 2 * np.pi)
-        goal = obs[:2] + r * np.array([np.cos(ang), np.sin(ang)])
-        env.set_goal(goal)
-        gait.reset()
-        flipped, steps, success, info = False, budget, False, {}
-        for t in range(budget):
-            a = gait.act(obs, goal)
-            if action_noise > 0:
-                a = np.clip(a + rng.normal(0.0, action_noise, size=8), -1.0, 1.0)
-            obs, _, term, _, info = env.step(a)
-            flipped |= info["upright"] < 0
-            if term:
-                success, steps = True, t + 1
-                break
-        out.append({"trial": i, "distance0": float(r), "success": success, "steps": steps, "flipped": bool(flipped),
-                    "final_distance": float(info["distance"])})
-    return out
 
 
 def next_cell(grid: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> tuple[int, int]:
@@ -164,9 +99,7 @@ def maze_episodes(maze: str, episodes: int, seed: int, action_noise: float, gait
         for t in range(steps):
             cell = u.maze.xy_to_cell(obs[:2])
             wp = info["goal"] if cell == goal_cell else u.maze.cell_center(next_cell(u.maze.grid, cell, goal_cell))
-            a = gait.act(obs, wp)
-            if action_noise > 0:
-                a = np.clip(a + rng.normal(0.0, action_noise, size=8), -1.0, 1.0)
+            a = noisy_action(gait.act(obs, wp), rng, action_noise)
             obs, _, term, trunc, info = env.step(a)
             flipped |= info["upright"] < 0
             if term:
@@ -204,6 +137,8 @@ def main(argv=None) -> None:
     ap.add_argument("--speed-steps", type=int, default=5000, help="steps per env-speed measurement (0: skip)")
     ap.add_argument("--maze-episodes", type=int, default=0,
                     help="also run the gait with BFS waypoints in each eval maze for this many episodes")
+    ap.add_argument("--kp", type=float, default=None, help="gait P gain (default: the package's)")
+    ap.add_argument("--kd", type=float, default=None, help="gait D gain (default: the package's)")
     ap.add_argument("--json", help="write the full result here")
     args = ap.parse_args(argv)
 
@@ -213,7 +148,8 @@ def main(argv=None) -> None:
                                      for m in (None, "umaze", "medium", "large")}
         print("env steps/s (bare env, random actions, 1 process):", result["env_steps_per_s"])
     t0 = time.perf_counter()
-    recs = open_arena_trials(args.trials, args.budget, args.seed, args.action_noise, TrotGait())
+    gait = TrotGait(**{k: v for k, v in (("kp", args.kp), ("kd", args.kd)) if v is not None})
+    recs = open_arena_trials(args.trials, args.budget, args.seed, args.action_noise, gait)
     result["wall_s"] = time.perf_counter() - t0
     result["summary"] = summarize(recs, args.budget)
     result["trials"] = recs
@@ -221,7 +157,7 @@ def main(argv=None) -> None:
     if args.maze_episodes:
         result["mazes"] = {}
         for maze in ("umaze", "medium", "large"):
-            recs = maze_episodes(maze, args.maze_episodes, args.seed, args.action_noise, TrotGait())
+            recs = maze_episodes(maze, args.maze_episodes, args.seed, args.action_noise, gait)
             ok = [r["steps"] for r in recs if r["success"]]
             result["mazes"][maze] = {"episodes": len(recs), "score": 100.0 * len(ok) / len(recs),
                                      "steps_to_goal_p50": float(np.median(ok)) if ok else None,

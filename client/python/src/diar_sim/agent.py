@@ -35,6 +35,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from .client import DiarClient, PolicySession, make_options
+from .session import batch_indices
 
 __all__ = ["DiarAgent", "VectorDiarAgent"]
 
@@ -226,15 +227,20 @@ class VectorDiarAgent:
         self.session = PolicySession(**self._targets.session_args(), model=self.model, seed=seeds,
                                      options=self.options, mode="batch", n=self.n, timeout=self.timeout).start()
 
-    def act(self, obs) -> np.ndarray:
+    def act(self, obs, indices: Sequence[int] | None = None) -> np.ndarray:
+        """Actions (n, act_dim) for ``obs`` (n, obs_dim); with ``indices``, only those slots act
+        (``obs`` and the result have one row per index, in that order): the others, e.g. envs
+        that terminated, are not stepped on the server either."""
         if self.session is None or not self.session.active:
             self.reset()
         if isinstance(obs, dict):
             obs = obs["observation"]
         obs = np.asarray(obs, dtype=np.float32)
+        if indices is not None:
+            batch_indices(self.n, indices)  # a bad argument raises here and leaves the episodes running
         t0 = time.perf_counter()
         try:
-            rs = self.session.act(obs)
+            rs = self.session.act(obs, indices=indices)
         except BaseException:
             self.session._abandon()
             raise

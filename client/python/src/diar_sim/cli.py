@@ -1,4 +1,4 @@
-"""Command line: ``diar-sim generate | reference-score | inspect``."""
+"""Command line: ``diar-sim generate | reference-score | inspect | plot-dataset``."""
 
 from __future__ import annotations
 
@@ -6,10 +6,15 @@ import argparse
 import json
 import sys
 
+from .antmaze.tasks import TASKS as _ANTMAZE_TASKS
 from .mazes import MAZES
+
+_ANTMAZE_CHOICES = [n for t in _ANTMAZE_TASKS for n in (t, t[:-3])]
 
 
 def _generate(args) -> int:
+    if args.env is not None:
+        return _generate_antmaze(args)
     from .generate import generate
 
     res = generate(
@@ -17,7 +22,7 @@ def _generate(args) -> int:
         maze=args.maze,
         steps=args.steps,
         seed=args.seed,
-        noise=args.noise,
+        noise=0.5 if args.noise is None else args.noise,
         chunk_size=args.chunk_size,
         progress=not args.no_progress,
         force=args.force,
@@ -25,6 +30,33 @@ def _generate(args) -> int:
     )
     if not res["complete"]:
         print(f"stopped after step {res['t']} (rerun the same command to resume)")
+    return 0
+
+
+def _generate_antmaze(args) -> int:
+    from .antmaze.generate import ACTION_NOISE, generate_antmaze
+
+    res = generate_antmaze(
+        args.out,
+        env=args.env,
+        num_samples=args.steps,
+        seed=args.seed,
+        noise=ACTION_NOISE if args.noise is None else args.noise,
+        chunk_size=args.chunk_size,
+        progress=not args.no_progress,
+        force=args.force,
+        stop_after_chunks=args.stop_after_chunks,
+    )
+    if not res["complete"]:
+        print(f"stopped after transition {res['t']} (rerun the same command to resume)")
+    return 0
+
+
+def _plot_dataset(args) -> int:
+    from .antmaze.plot import plot_dataset
+
+    path = plot_dataset(args.file, args.out, episodes=args.episodes, seed=args.seed)
+    print(f"wrote {path}")
     return 0
 
 
@@ -70,13 +102,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="diar-sim", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
 
-    g = sub.add_parser("generate", help="generate (or resume) a D4RL-style maze2d dataset")
-    g.add_argument("--maze", choices=sorted(MAZES), required=True)
-    g.add_argument("--steps", type=int, default=None,
-                   help="number of steps (default: D4RL's size, 1M / 2M / 4M)")
+    g = sub.add_parser("generate", help="generate (or resume) a D4RL-style maze2d or antmaze dataset")
+    which = g.add_mutually_exclusive_group(required=True)
+    which.add_argument("--maze", choices=sorted(MAZES), help="a maze2d dataset (maze2d-<maze>-v1)")
+    which.add_argument("--env", choices=_ANTMAZE_CHOICES, metavar="ANTMAZE_ID",
+                       help="an antmaze dataset: " + ", ".join(_ANTMAZE_CHOICES[::2]) + " (the -v2 suffix is optional)")
+    g.add_argument("--steps", "--num-samples", dest="steps", type=int, default=None,
+                   help="number of transitions (default: D4RL's size; maze2d 1M / 2M / 4M, antmaze 1M)")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--out", required=True, help="output .hdf5 file")
-    g.add_argument("--noise", type=float, default=0.5, help="action noise std (D4RL --noisy: 0.5)")
+    g.add_argument("--noise", type=float, default=None,
+                   help="action noise std (D4RL --noisy: maze2d 0.5, antmaze 0.2)")
     g.add_argument("--chunk-size", type=int, default=100_000,
                    help="steps per resumable chunk (part of the run's identity: keep it when resuming)")
     g.add_argument("--force", action="store_true", help="discard any partial or finished output and start over")
@@ -97,6 +133,13 @@ def build_parser() -> argparse.ArgumentParser:
     i = sub.add_parser("inspect", help="summarise a generated file")
     i.add_argument("file")
     i.set_defaults(func=_inspect)
+
+    pd = sub.add_parser("plot-dataset", help="top-down trajectory figure of a generated antmaze file (PNG)")
+    pd.add_argument("file")
+    pd.add_argument("--out", required=True, help="output .png")
+    pd.add_argument("--episodes", type=int, default=40, help="how many episodes to draw (seeded choice)")
+    pd.add_argument("--seed", type=int, default=0)
+    pd.set_defaults(func=_plot_dataset)
     return p
 
 

@@ -1,10 +1,11 @@
-"""``diar-eval``: D4RL-style maze2d-v1 evaluation of a served DIAR policy in real MuJoCo.
+"""``diar-eval``: D4RL-style maze2d-v1 and antmaze-v2 evaluation of a served DIAR policy in real MuJoCo.
 
 ::
 
     diar-eval --server 127.0.0.1:50051 --env maze2d-umaze --episodes 100 --seeds 5 \\
         [--mode diar|no_revaluation|ldcq] [--num-samples N] [--sampler ddpm|ddim] \\
         [--sampler-steps K] [--model NAME] [--vector K] --out results.json [--plot DIR]
+    diar-eval --server 127.0.0.1:50051 --env antmaze-umaze-diverse --model antmaze-umaze-diverse ...
 
 Protocol (D4RL's, as ``diar_sim.envs`` implements it): ``--episodes`` full-length episodes
 (300 / 600 / 800 steps; ``--max-steps`` shortens them, for tests only) per seed, for seeds
@@ -22,6 +23,22 @@ stayed in the goal from then on; an episode that never reaches it is credited 0.
 normalised like a return. It is an upper bound on the D4RL score of the same episodes, and the
 two differ exactly by the steps spent outside the goal after the first arrival ("held" is the
 fraction of those steps spent inside it).
+
+**AntMaze** (``--env antmaze-{umaze,umaze-diverse,medium-play,medium-diverse,large-play,
+large-diverse}[-v2]``, the envs of :mod:`diar_sim.antmaze`, D4RL's v2 evaluation semantics): the
+ant starts at the origin (D4RL's reset noise), the evaluation goal is drawn at every reset from
+the env's seeded RNG (D4RL's formula; D4RL used the global ``np.random``), the episode
+**terminates** when the torso is within 0.5 m of it, else ends at 700 (umaze) / 1000 steps. The
+return is 0 or 1 and D4RL's reference scores are 0 / 1, so the score is 100 x the success rate
+(per seed, then mean ± std over seeds, as for maze2d). The reference code's AntMaze loop (LDCQ's
+``eval/plan_skills_diffusion.py``) credits an episode with its reward at termination, i.e. its
+success; our first-reach rule gives the same (``steps - k`` = 1 for an episode that ends on
+arrival), so for AntMaze the first-reach score *is* the D4RL score, reported as such and not as a
+second number, and the held fraction does not apply (None). The result adds ``steps_to_goal``
+percentiles, each episode's ``goal``, and an ``antmaze`` block. The model must have obs_dim 29 and
+act_dim 8 (``--model``: an AntMaze bundle); a model whose dims do not match the env is refused.
+With ``--vector K`` an env that terminates is not stepped again and its slot leaves the ActBatch
+(its server episode does not act again; it is ended with the others); the other slots go on.
 
 Episode ``e`` of seed ``s`` resets the env and seeds the server episode from
 ``numpy.random.SeedSequence([s, e])``, so a result does not depend on ``--vector`` or on the
@@ -44,6 +61,7 @@ from pathlib import Path
 from .evaluation.episodes import ENV_IDS, REASONS, Episode, episode_seeds, maze_of  # noqa: F401
 from .evaluation.report import format_report
 from .evaluation.scores import merge_results, percentiles, summarize  # noqa: F401
+from .evaluation.tasks import EvalTask, eval_task  # noqa: F401
 from .mazes import get_maze  # noqa: F401
 
 def _option(s: str):
@@ -66,7 +84,10 @@ def _option(s: str):
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="diar-eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--server", required=True, help="host:port of diar-server")
-    p.add_argument("--env", required=True, help="maze2d-umaze | maze2d-medium | maze2d-large (-v1 optional)")
+    p.add_argument("--env", required=True,
+                   help="maze2d-umaze | maze2d-medium | maze2d-large (-v1 optional) | antmaze-umaze | "
+                        "antmaze-umaze-diverse | antmaze-medium-diverse | antmaze-large-diverse | "
+                        "antmaze-medium-play | antmaze-large-play (-v2 optional)")
     p.add_argument("--episodes", type=int, default=100, help="episodes per seed (default 100)")
     p.add_argument("--seeds", type=int, default=5, help="number of seeds (default 5)")
     p.add_argument("--first-seed", type=int, default=0)
@@ -115,7 +136,7 @@ def main(argv=None) -> int:
     if args.token is None:
         args.token = os.environ.get("DIAR_AUTH_TOKEN")
     try:
-        maze_of(args.env)
+        eval_task(args.env)
     except ValueError as e:
         raise SystemExit(str(e)) from None
     from .client import DiarError

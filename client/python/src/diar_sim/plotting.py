@@ -1,8 +1,10 @@
-"""Trajectory figures for maze2d evaluations (matplotlib, the ``[plot]`` extra).
+"""Trajectory figures for maze2d and AntMaze evaluations (matplotlib, the ``[plot]`` extra).
 
-One PNG per episode, drawn like the DIAR paper's figures: the maze walls, the path the ball took,
-its start (blue) and the goal (red, with D4RL's 0.5 reward disc), and the points where the
-policy re-planned, marked by reason (end of the H-step horizon, or Adaptive Revaluation).
+One PNG per episode, drawn like the DIAR paper's figures: the maze walls, the path the ball (or
+the ant's torso) took, its start (blue) and the goal (red, with D4RL's 0.5 reward disc), and the
+points where the policy re-planned, marked by reason (end of the H-step horizon, or Adaptive
+Revaluation). maze2d: :func:`plot_episode` (PointMaze frame, 1 m cells); AntMaze:
+:func:`plot_antmaze_episode` (D4RL's AntMaze frame, 4 m cells, the episode's own goal).
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ def plot_episode(spec: MazeSpec, positions, replans, goal, path: str | Path, tit
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Circle, Rectangle
+    from matplotlib.patches import Rectangle
 
     pos = np.asarray(positions, dtype=np.float64)
     h, w = spec.height, spec.width
@@ -46,7 +48,47 @@ def plot_episode(spec: MazeSpec, positions, replans, goal, path: str | Path, tit
             if grid[i, j]:
                 cx, cy = spec.cell_center_xy((i, j))
                 ax.add_patch(Rectangle((cx - 0.5, cy - 0.5), 1.0, 1.0, facecolor="0.35", edgecolor="0.25", lw=0.5))
-    ax.add_patch(Circle(tuple(goal), REWARD_THRESHOLD, facecolor=(1, 0, 0, 0.12), edgecolor="red", ls="--", lw=1))
+    _draw_path(ax, pos, replans, goal, REWARD_THRESHOLD)
+    ax.set_xlim(-w / 2, w / 2)
+    ax.set_ylim(-h / 2, h / 2)
+    return _finish(fig, ax, path, title)
+
+
+def plot_antmaze_episode(maze, positions, replans, goal, path: str | Path, title: str = "") -> Path:
+    """Writes one AntMaze trajectory figure (arguments as :func:`plot_episode`).
+
+    Args:
+        maze: the :class:`diar_sim.antmaze.maps.AntMazeMap` (the evaluation map).
+        positions: (T, 2) torso positions (x, y) in D4RL's AntMaze frame, metres.
+        goal: the episode's evaluation goal (drawn per reset), with its 0.5 m reward disc.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    from .antmaze.env import GOAL_RADIUS
+    from .antmaze.maps import CELL_SIZE
+
+    pos = np.asarray(positions, dtype=np.float64)
+    x0, x1, y0, y1 = maze.extent()
+    fig, ax = plt.subplots(figsize=(0.55 * maze.width + 0.6, 0.55 * maze.height + 0.6), dpi=120)
+    for cell in maze.wall_cells:
+        cx, cy = maze.cell_center(cell)
+        ax.add_patch(Rectangle((cx - CELL_SIZE / 2, cy - CELL_SIZE / 2), CELL_SIZE, CELL_SIZE,
+                               facecolor="0.35", edgecolor="0.25", lw=0.5))
+    _draw_path(ax, pos, replans, goal, GOAL_RADIUS)
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)  # D4RL's frame as it is: +y (the map's row index) points up
+    return _finish(fig, ax, path, title)
+
+
+def _draw_path(ax, pos: np.ndarray, replans, goal, radius: float) -> None:
+    """The goal disc, the path, its re-plan markers, the start and the goal."""
+    from matplotlib.patches import Circle
+
+    ax.add_patch(Circle(tuple(goal), radius, facecolor=(1, 0, 0, 0.12), edgecolor="red", ls="--", lw=1))
     if len(pos):
         ax.plot(pos[:, 0], pos[:, 1], "-", color="0.15", lw=1.2, alpha=0.85, zorder=2, label="trajectory")
         for reason, style in REPLAN_STYLE.items():
@@ -56,8 +98,11 @@ def plot_episode(spec: MazeSpec, positions, replans, goal, path: str | Path, tit
                            marker=style["marker"], color=style["color"], label=f"{style['label']} ({len(idx)})")
         ax.scatter([pos[0, 0]], [pos[0, 1]], s=90, color="tab:blue", edgecolors="k", zorder=5, label="start")
     ax.scatter([goal[0]], [goal[1]], s=160, marker="*", color="red", edgecolors="k", zorder=5, label="goal")
-    ax.set_xlim(-w / 2, w / 2)
-    ax.set_ylim(-h / 2, h / 2)
+
+
+def _finish(fig, ax, path, title: str) -> Path:
+    import matplotlib.pyplot as plt
+
     ax.set_aspect("equal")
     ax.set_xticks([])
     ax.set_yticks([])

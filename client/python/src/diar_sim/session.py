@@ -19,6 +19,14 @@ if TYPE_CHECKING:
 _DEFAULT = object()
 
 
+def batch_indices(n: int, indices: Sequence[int] | None) -> list[int]:
+    """The slots a batch step acts on: all ``n``, or ``indices`` (distinct, in 0..n-1, not empty)."""
+    idx = list(range(n)) if indices is None else [int(i) for i in indices]
+    if not idx or len(set(idx)) != len(idx) or not all(0 <= i < n for i in idx):
+        raise ValueError(f"indices must be distinct slots in 0..{n - 1}, got {idx}")
+    return idx
+
+
 class PolicySession:
     """One episode (``mode="unary"`` or ``"stream"``) or ``n`` episodes stepped together
     (``mode="batch"``) on one model, as a context manager::
@@ -217,11 +225,17 @@ class PolicySession:
         self.resume_tokens[index] = r.resume_token
         return r
 
-    def act(self, observation, timeout=None):
+    def act(self, observation, timeout=None, indices: Sequence[int] | None = None):
         """One step: an ``ActResponse`` (batch mode: ``observation`` is (n, obs_dim) and the
-        result a list of ``n`` ActResponses)."""
+        result a list of ``n`` ActResponses).
+
+        Batch mode, ``indices``: step only those slots (``observation`` is then
+        (len(indices), obs_dim) and the result in that order); the others are left where they
+        are, e.g. the episodes of envs that terminated, which must not act again."""
         if not self._active:
             raise RuntimeError("the session is not started (use it as a context manager or call start())")
+        if indices is not None and self.mode != "batch":
+            raise ValueError("indices apply to batch mode only")
         timeout = self.timeout if timeout is None else timeout
         if self.mode == "unary":
             r = with_failover(self, lambda: self.client.act(self.episode_ids[0], observation, step=self.steps[0],
@@ -235,11 +249,16 @@ class PolicySession:
             self.steps[0] += 1
             rs = [r]
         else:
-            r = rs = with_failover(self, lambda: self.client.act_batch(self.episode_ids, observation, steps=self.steps,
-                                                                       timeout=timeout), self._resume_all)
-            for i in range(self.n):
+            idx = batch_indices(self.n, indices)
+            r = rs = with_failover(self, lambda: self.client.act_batch(
+                [self.episode_ids[i] for i in idx], observation, steps=[self.steps[i] for i in idx],
+                timeout=timeout), self._resume_all)
+            for i in idx:
                 self.steps[i] += 1
-        if self.resumable:
+            if self.resumable:
+                for i, x in zip(idx, rs):
+                    self.resume_tokens[i] = x.resume_token
+        if self.resumable and self.mode != "batch":
             self.resume_tokens = [x.resume_token for x in rs]
         self.last = r
         return r

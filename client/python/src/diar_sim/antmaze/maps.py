@@ -164,8 +164,11 @@ class AntMazeMap:
 def d4rl_xy_to_rowcol(xy) -> tuple[int, int]:
     """D4RL's ``_xy_to_rowcol`` quirk: ``(int(1 + y / 4), int(1 + x / 4))``, a floor (truncation
     toward zero) instead of a rounding, so its cells are shifted half a cell (+x, +y) from the wall
-    geometry. Only D4RL's data-collection planner uses it; kept for reproducing that planner."""
-    x, y = (float(v) for v in np.asarray(xy, dtype=np.float64))
+    geometry. x and y are first clamped at >= 0 (D4RL clamps at 1e-4, which gives the same cells;
+    the clamp is in D4RL's ``maze_env.py`` but not in the fact sheet): without it the start cell's
+    lower-left quarter would map onto the border wall (0, 0). Only D4RL's data-collection planner
+    uses it (:mod:`diar_sim.antmaze.generate`)."""
+    x, y = (max(float(v), 0.0) for v in np.asarray(xy, dtype=np.float64)[:2])
     return int(1 + y / CELL_SIZE), int(1 + x / CELL_SIZE)
 
 

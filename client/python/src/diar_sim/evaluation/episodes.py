@@ -1,5 +1,5 @@
-"""One evaluation episode: which maze an env name means, the episode's seeds, and its record
-(return, first success, replans, path)."""
+"""One evaluation episode: which maze2d maze an env name means, the episode's seeds, and its
+record (return, first success, replans, path; AntMaze: its goal)."""
 
 from __future__ import annotations
 
@@ -32,7 +32,8 @@ def episode_seeds(seed: int, episode: int) -> tuple[int, int]:
 @dataclass
 class Episode:
     """One episode's record: its seeds, summed reward ``ret``, ``steps`` taken, the first rewarded
-    step, replan counts by reason, and (when plotted) the (x, y) path and replan points."""
+    step, replan counts by reason, and (when plotted) the (x, y) path and replan points.
+    ``goal``: the episode's own goal where the env draws one per reset (AntMaze), else None."""
 
     seed: int
     episode: int
@@ -46,6 +47,7 @@ class Episode:
     replan_points: list = field(default_factory=list)
     episode_id: str = ""
     server_summary: dict | None = None
+    goal: list | None = None
 
     def record(self, t: int, pos, reason: str, reward: float, keep_path: bool) -> None:
         if reason != "none":
@@ -60,7 +62,9 @@ class Episode:
         self.steps += 1
 
     def first_reach_return(self, horizon: int) -> float:
-        """The reference code's credit: ``horizon - k`` for the first rewarded step k, else 0."""
+        """The reference code's credit: ``horizon - k`` for the first rewarded step k, else 0.
+        (On an env that terminates at the goal, AntMaze, ``steps - k`` is 1 for a reached episode:
+        the credit is the success, as in the reference code's AntMaze loop.)"""
         return float(horizon - self.first_success_step) if self.first_success_step is not None else 0.0
 
     def held_fraction(self) -> float | None:
@@ -69,13 +73,21 @@ class Episode:
             return None
         return self.ret / (self.steps - self.first_success_step)
 
-    def to_json(self, maze: str) -> dict:
-        from ..envs import normalized_score
+    def to_json(self, task) -> dict:
+        """The result's record of the episode; ``task``: an :class:`~.tasks.EvalTask` or its name
+        (``"umaze"``). AntMaze records add ``goal`` and have no held fraction (None: the episode
+        ends on arrival)."""
+        from .tasks import eval_task
 
-        return {
+        task = eval_task(task)
+        d = {
             "seed": self.seed, "episode": self.episode, "env_seed": self.env_seed, "server_seed": self.server_seed,
-            "episode_id": self.episode_id, "return": self.ret, "normalized_score": normalized_score(maze, self.ret),
+            "episode_id": self.episode_id, "return": self.ret, "normalized_score": task.normalized_score(self.ret),
             "success": self.first_success_step is not None, "first_success_step": self.first_success_step,
-            "first_reach_return": self.first_reach_return(self.steps), "held_fraction": self.held_fraction(),
+            "first_reach_return": self.first_reach_return(self.steps),
+            "held_fraction": None if task.terminates_at_goal else self.held_fraction(),
             "steps": self.steps, "replans": dict(self.replans), "server_summary": self.server_summary,
         }
+        if self.goal is not None:
+            d["goal"] = list(self.goal)
+        return d

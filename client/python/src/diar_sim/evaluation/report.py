@@ -26,7 +26,40 @@ def format_report(res: dict) -> str:
             f"{r['start']:>12.1f} / {r['horizon']:.1f} / {r['revaluation']:.1f}"
         )
     r = o["replans_per_episode"]
-    lines += [
+    if res.get("antmaze"):
+        lines += ["", *_antmaze_scores(res)]
+    else:
+        lines += _maze2d_scores(res)
+    lines.append(
+        f"replans per episode: start {r['start']:.2f}, horizon {r['horizon']:.2f}, revaluation {r['revaluation']:.2f}")
+    _latency_lines(lines, res, lat)
+    return "\n".join(lines)
+
+
+def _antmaze_scores(res: dict) -> list[str]:
+    """AntMaze's score lines: 100 x success rate, the first-reach score being the same number."""
+    o = res["overall"]
+    st = o.get("steps_to_goal") or {}
+    same = o.get("first_reach_is_d4rl_score")
+    return [
+        f"D4RL normalized score = 100 x success rate: {o['normalized_score_mean']:.1f} ± "
+        f"{o['normalized_score_std_over_seeds']:.1f} (mean ± std over {len(res['per_seed'])} seeds; "
+        f"std over episodes {o['normalized_score_std_over_episodes']:.1f})",
+        f"success rate (goal within {res['antmaze']['goal_radius']} m, episode terminated there): "
+        f"{o['success_rate']:.3f} over {o['episodes']} episodes",
+        "first-reach score (reference code's AntMaze loop: the reward at termination, 0/1): "
+        + ("the same number as the D4RL score, not a second score" if same else
+           f"{o['first_reach_score_mean']:.1f} ± {o['first_reach_score_std_over_seeds']:.1f} (DIFFERS: episodes "
+           "did not end at the goal?)"),
+        (f"steps to goal (reached episodes, n={st['count']}): p50 {st['p50']:.0f}  p90 {st['p90']:.0f}  "
+         f"p99 {st['p99']:.0f}  max {st['max']:.0f} of {res['config']['max_steps']}") if st.get("count")
+        else f"steps to goal: no episode reached the goal in {res['config']['max_steps']} steps",
+    ]
+
+
+def _maze2d_scores(res: dict) -> list[str]:
+    o = res["overall"]
+    return [
         "",
         f"D4RL normalized score: {o['normalized_score_mean']:.1f} ± {o['normalized_score_std_over_seeds']:.1f} "
         f"(mean ± std over {len(res['per_seed'])} seeds; std over episodes {o['normalized_score_std_over_episodes']:.1f})",
@@ -37,8 +70,10 @@ def format_report(res: dict) -> str:
         f"success rate (goal reached at least once): {o['success_rate']:.3f}"
         + (f"; first reach at step {o['first_reach_step_median']:.0f} (median), then {100 * o['held_fraction_mean']:.0f} % "
            "of the steps in the goal" if o["first_reach_step_median"] is not None else ""),
-        f"replans per episode: start {r['start']:.2f}, horizon {r['horizon']:.2f}, revaluation {r['revaluation']:.2f}",
     ]
+
+
+def _latency_lines(lines: list[str], res: dict, lat: dict) -> None:
     for key, label in (("all", "all calls"), ("replan_calls", "re-planning calls"), ("plain_calls", "other calls")):
         p = lat.get(key, {})
         if p.get("count"):
@@ -53,4 +88,3 @@ def format_report(res: dict) -> str:
     t = res["timing"]
     lines.append(f"wall {t['wall_s']:.1f} s, {t['env_steps_per_s']:.0f} env steps/s"
                  + (f" ({lat['unit']})" if lat else f" (merged from {len(res.get('merged_from', []))} shards)"))
-    return "\n".join(lines)

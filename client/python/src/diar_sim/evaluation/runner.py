@@ -1,4 +1,7 @@
-"""``Evaluator``: runs a ``diar-eval`` evaluation against a server and builds its result."""
+"""``Evaluator``: runs a ``diar-eval`` evaluation against a server and builds its result.
+
+Everything env-specific (gym id, step limit, termination at the goal, score normalisation, goal,
+plot) comes from the run's :class:`~.tasks.EvalTask`: maze2d or AntMaze."""
 
 from __future__ import annotations
 
@@ -10,12 +13,10 @@ from pathlib import Path
 import gymnasium
 import numpy as np
 
-from ..envs import normalized_score
-from ..mazes import get_maze
 from ..options import reason_name
-from ..registration import env_id
-from .episodes import Episode, episode_seeds, maze_of
+from .episodes import Episode, episode_seeds
 from .scores import percentiles, summarize
+from .tasks import eval_task
 
 def _summary_dict(s) -> dict | None:
     if s is None:
@@ -33,9 +34,9 @@ class Evaluator:
         from ..client import DiarClient, make_options
 
         self.args = args
-        self.maze = maze_of(args.env)
-        self.spec = get_maze(self.maze)
-        self.horizon = self.spec.horizon if args.max_steps is None else min(args.max_steps, self.spec.horizon)
+        self.task = eval_task(args.env)
+        self.maze = self.task.name
+        self.horizon = self.task.horizon if args.max_steps is None else min(args.max_steps, self.task.horizon)
         self.client = DiarClient(args.server, deadline=args.deadline, retries=args.retries, token=args.token)
         self.options = make_options(
             mode=args.mode, num_samples=args.num_samples, sampler=args.sampler,
@@ -71,7 +72,8 @@ class Evaluator:
         ep = Episode(seed, episode, env_seed, server_seed)
         keep = (seed, episode) in self.plot_keys
         agent = DiarAgent(self.client, model=self.args.model, options=self.options, mode=self.args.transport)
-        obs, _ = env.reset(seed=env_seed)
+        obs, info = env.reset(seed=env_seed)
+        ep.goal = self.task.episode_goal(info)
         agent.reset(seed=server_seed)
         try:
             for t in range(self.horizon):
@@ -105,22 +107,15 @@ class Evaluator:
         eps = [Episode(seed, e, *episode_seeds(seed, e)) for e in episodes]
         keep = [(seed, e) in self.plot_keys for e in episodes]
         agent = VectorDiarAgent(self.client, k, model=self.args.model, options=self.options)
-        obs = np.stack([envs[i].reset(seed=eps[i].env_seed)[0] for i in range(k)])
+        obs = []
+        for i in range(k):
+            o, info = envs[i].reset(seed=eps[i].env_seed)
+            eps[i].goal = self.task.episode_goal(info)
+            obs.append(o)
+        obs = np.stack(obs)
         agent.reset(seeds=[ep.server_seed for ep in eps])
         try:
-            for t in range(self.horizon):
-                actions = agent.act(obs)
-                rs = agent.last
-                lat = agent.latencies[-1]
-                self.latencies.append(lat)
-                (self.replan_latencies if any(r.replanned for r in rs) else self.plain_latencies).append(lat)
-                nxt = np.empty_like(obs)
-                for i in range(k):
-                    o, reward, _, _, _ = envs[i].step(actions[i])
-                    eps[i].record(t, obs[i, :2], reason_name(rs[i].replan_reason), reward, keep[i])
-                    self._server_time(rs[i])
-                    nxt[i] = o
-                obs = nxt
+            obs = step_vector(agent, envs[:k], obs, eps, keep, self.horizon, self._vector_call)
             for i in range(k):
                 if keep[i]:
                     eps[i].positions.append((float(obs[i, 0]), float(obs[i, 1])))
@@ -135,6 +130,13 @@ class Evaluator:
                 agent.session._abandon()
             raise
         return eps
+
+    def _vector_call(self, rs, lat: float) -> None:
+        """Bookkeeping of one ActBatch call (its responses, client seconds)."""
+        self.latencies.append(lat)
+        (self.replan_latencies if any(r.replanned for r in rs) else self.plain_latencies).append(lat)
+        for r in rs:
+            self._server_time(r)
 
     def _run_concurrent(self, envs, seed: int, episodes: list[int]) -> list[Episode]:
         """``episodes`` of ``seed``, ``len(envs)`` at once: each thread steps its own env through
@@ -161,16 +163,19 @@ class Evaluator:
         a = self.args
         self.client.wait_for_serving(timeout=a.wait)
         info = self.client.get_model(a.model)
-        if info.obs_dim != 4 or info.act_dim != 2:
+        t = self.task
+        if info.obs_dim != t.obs_dim or info.act_dim != t.act_dim:
             raise SystemExit(f"model {info.name} has obs_dim {info.obs_dim}, act_dim {info.act_dim}; "
-                             "maze2d needs 4 and 2")
+                             f"{t.family} needs {t.obs_dim} and {t.act_dim}"
+                             + (f" ({t.env_id}: D4RL's 29-dim ant observation, 8 torques): serve an AntMaze bundle"
+                                if t.is_antmaze else ""))
         random_note = " (RANDOM WEIGHTS: a placeholder, not a trained policy)" if info.random_weights else ""
-        self.log(f"{self.spec.d4rl_env_id} via {a.server}: model {info.name} v{info.version}{random_note}, "
+        self.log(f"{t.env_id} via {a.server}: model {info.name} v{info.version}{random_note}, "
                  f"{a.episodes} episodes x {a.seeds} seeds, {self.horizon} steps each, "
                  f"{'ActBatch x' + str(a.vector) if a.vector > 1 else a.transport}"
                  + (f", {a.concurrent} at once" if a.concurrent > 1 else ""))
         # Every reset is seeded (episode_seeds), so the envs need no construction seed.
-        envs = [gymnasium.make(env_id(self.maze)) for _ in range(max(1, a.vector, a.concurrent))]
+        envs = [gymnasium.make(t.gym_id) for _ in range(max(1, a.vector, a.concurrent))]
         try:
             episodes, wall = self._run_seeds(envs)
         finally:
@@ -209,7 +214,7 @@ class Evaluator:
                     seed_eps.append(self._run_single(envs[0], seed, e))
             episodes += seed_eps
             rets = [ep.ret for ep in seed_eps]
-            self.log(f"  seed {seed}: score {normalized_score(self.maze, float(np.mean(rets))):.1f}, "
+            self.log(f"  seed {seed}: score {self.task.normalized_score(float(np.mean(rets))):.1f}, "
                      f"return {np.mean(rets):.1f} ± {np.std(rets):.1f}, "
                      f"success {np.mean([ep.first_success_step is not None for ep in seed_eps]):.2f} "
                      f"({time.perf_counter() - ts:.1f} s)")
@@ -218,10 +223,11 @@ class Evaluator:
     # -- reporting --
     def results(self, info, episodes: list[Episode], wall: float) -> dict:
         a = self.args
-        records = [e.to_json(self.maze) for e in episodes]
-        per_seed, overall = summarize(self.maze, records)
-        return {
-            "env": self.spec.d4rl_env_id,
+        t = self.task
+        records = [e.to_json(t) for e in episodes]
+        per_seed, overall = summarize(t, records)
+        res = {
+            "env": t.env_id,
             "maze": self.maze,
             "server": a.server,
             "model": {"name": info.name, "version": info.version, "random_weights": info.random_weights,
@@ -229,13 +235,13 @@ class Evaluator:
             "config": {
                 "episodes": a.episodes, "first_episode": a.first_episode,
                 "seeds": list(range(a.first_seed, a.first_seed + a.seeds)),
-                "max_steps": self.horizon, "full_length": self.horizon == self.spec.horizon,
+                "max_steps": self.horizon, "full_length": self.horizon == t.horizon,
                 "vector": a.vector, "transport": "act_batch" if a.vector > 1 else a.transport,
                 "concurrent": a.concurrent,
                 "requested_options": _summary_dict(self.options), "resolved_options": self.resolved_options,
                 "seeding": "numpy SeedSequence([seed, episode]) -> (env reset seed, server episode seed)",
             },
-            "d4rl": {"ref_min_score": self.spec.ref_min_score, "ref_max_score": self.spec.ref_max_score},
+            "d4rl": {"ref_min_score": t.ref_min_score, "ref_max_score": t.ref_max_score},
             "overall": overall,
             "per_seed": per_seed,
             "latency_ms": {
@@ -251,21 +257,56 @@ class Evaluator:
             "episodes": records,
             "versions": _versions(),
         }
+        if t.is_antmaze:  # maze2d's result keeps exactly its keys
+            res["antmaze"] = t.info()
+        return res
 
     def plot(self, episodes: list[Episode], info) -> list[str]:
-        from ..plotting import plot_episode
-
+        t = self.task
         out = []
-        goal = self.spec.eval_goal_xy()
         for e in episodes:
             if (e.seed, e.episode) not in self.plot_keys:
                 continue
-            title = (f"{self.spec.d4rl_env_id} | {info.name} v{info.version} | seed {e.seed} ep {e.episode}\n"
-                     f"return {e.ret:.0f} (score {normalized_score(self.maze, e.ret):.1f}), "
-                     f"re-plans: horizon {e.replans['horizon']}, revaluation {e.replans['revaluation']}")
+            if t.is_antmaze:
+                outcome = (f"goal reached at step {e.first_success_step + 1}" if e.first_success_step is not None
+                           else f"goal not reached in {e.steps} steps")
+                outcome += f" (score {t.normalized_score(e.ret):.0f})"
+            else:
+                outcome = f"return {e.ret:.0f} (score {t.normalized_score(e.ret):.1f})"
+            title = (f"{t.env_id} | {info.name} v{info.version} | seed {e.seed} ep {e.episode}\n"
+                     f"{outcome}, re-plans: horizon {e.replans['horizon']}, revaluation {e.replans['revaluation']}")
             p = Path(self.args.plot) / f"{self.maze}_seed{e.seed}_ep{e.episode:03d}.png"
-            out.append(str(plot_episode(self.spec, e.positions, e.replan_points, goal, p, title)))
+            out.append(str(t.plot(e.positions, e.replan_points, t.plot_goal(e.goal), p, title)))
         return out
+
+
+def step_vector(agent, envs, obs: np.ndarray, eps: list[Episode], keep: list[bool], horizon: int,
+                on_call=None) -> np.ndarray:
+    """Steps ``len(envs)`` episodes side by side for up to ``horizon`` steps, one
+    ``agent.act(obs[active], indices=active)`` (one ActBatch) per step over the slots still
+    running, and records each step in ``eps[i]``. A slot whose env terminates (AntMaze: the goal
+    is reached) is never stepped again, and its server episode does not act again (it is left as
+    it is, for the caller to end with the others); the other slots go on. Stops when every slot
+    has terminated. ``on_call(responses, seconds)`` sees each call. Returns the last
+    observations (a terminated slot's: the one its env terminated with)."""
+    obs = np.array(obs, copy=True)
+    active = list(range(len(envs)))
+    for t in range(horizon):
+        if not active:
+            break
+        actions = agent.act(obs[active], indices=active)
+        rs = agent.last
+        if on_call is not None:
+            on_call(rs, agent.latencies[-1])
+        still = []
+        for j, i in enumerate(active):
+            o, reward, terminated, _, _ = envs[i].step(actions[j])
+            eps[i].record(t, obs[i, :2], reason_name(rs[j].replan_reason), reward, keep[i])
+            obs[i] = o
+            if not terminated:
+                still.append(i)
+        active = still
+    return obs
 
 
 def _versions() -> dict:

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..envs import normalized_score
 from .episodes import REASONS
+from .tasks import eval_task
 
 def percentiles(xs, scale: float = 1.0) -> dict:
     """p50/p90/p99/max/mean/count of ``xs`` times ``scale``."""
@@ -18,10 +18,18 @@ def percentiles(xs, scale: float = 1.0) -> dict:
             "p99": float(p99), "max": float(a.max())}
 
 
-def summarize(maze: str, episodes: list[dict]) -> tuple[list[dict], dict]:
+def summarize(task, episodes: list[dict]) -> tuple[list[dict], dict]:
     """Per-seed rows and the overall block of a result from its per-episode records (the
     ``episodes`` list of a result, or its compacted form: ``seed``, ``return``,
-    ``first_success_step``, ``steps`` and ``replans`` are all it reads)."""
+    ``first_success_step``, ``steps`` and ``replans`` are all it reads). ``task``: an
+    :class:`~.tasks.EvalTask` or its name (a result's ``"maze"`` field).
+
+    AntMaze (an env that terminates at the goal): the score is 100 x the success rate; the
+    first-reach score is computed by the same rule and is the same number (see
+    :data:`~.tasks.ANTMAZE_FIRST_REACH`); the held fraction is None; the overall block adds
+    ``steps_to_goal`` (percentiles of the steps taken by the episodes that reached the goal)."""
+    task = eval_task(task)
+    normalized_score = task.normalized_score
     horizon_credit = lambda e: float(e["steps"] - e["first_success_step"]) if e["first_success_step"] is not None else 0.0  # noqa: E731
     per_seed = []
     for seed in sorted({e["seed"] for e in episodes}):
@@ -30,8 +38,8 @@ def summarize(maze: str, episodes: list[dict]) -> tuple[list[dict], dict]:
         per_seed.append({
             "seed": seed,
             "episodes": len(eps),
-            "normalized_score": normalized_score(maze, float(rets.mean())),
-            "first_reach_score": normalized_score(maze, float(np.mean([horizon_credit(e) for e in eps]))),
+            "normalized_score": normalized_score(float(rets.mean())),
+            "first_reach_score": normalized_score(float(np.mean([horizon_credit(e) for e in eps]))),
             "return_mean": float(rets.mean()),
             "return_std": float(rets.std()),
             "success_rate": float(np.mean([e["first_success_step"] is not None for e in eps])),
@@ -42,14 +50,15 @@ def summarize(maze: str, episodes: list[dict]) -> tuple[list[dict], dict]:
     reach_scores = np.array([s["first_reach_score"] for s in per_seed])
     reached = [e for e in episodes if e["first_success_step"] is not None]
     held = [e["return"] / (e["steps"] - e["first_success_step"]) for e in reached]
+    held_applies = bool(reached) and not task.terminates_at_goal  # AntMaze's episode ends on arrival
     overall = {
         "normalized_score_mean": float(seed_scores.mean()),
         "normalized_score_std_over_seeds": float(seed_scores.std()),
-        "normalized_score_std_over_episodes": float(np.std([normalized_score(maze, r) for r in rets])),
+        "normalized_score_std_over_episodes": float(np.std([normalized_score(r) for r in rets])),
         "first_reach_score_mean": float(reach_scores.mean()),
         "first_reach_score_std_over_seeds": float(reach_scores.std()),
         "first_reach_step_median": float(np.median([e["first_success_step"] for e in reached])) if reached else None,
-        "held_fraction_mean": float(np.mean(held)) if reached else None,
+        "held_fraction_mean": float(np.mean(held)) if held_applies else None,
         "return_mean": float(rets.mean()),
         "return_std": float(rets.std()),
         "success_rate": len(reached) / len(episodes),
@@ -57,6 +66,10 @@ def summarize(maze: str, episodes: list[dict]) -> tuple[list[dict], dict]:
         "episodes": len(episodes),
         "steps": int(sum(e["steps"] for e in episodes)),
     }
+    if task.terminates_at_goal:
+        overall["steps_to_goal"] = percentiles([e["first_success_step"] + 1 for e in reached])
+        # the same numbers by construction (steps - k = 1 = the return of a reached episode): checked, not assumed
+        overall["first_reach_is_d4rl_score"] = bool(np.allclose(reach_scores, seed_scores))
     return per_seed, overall
 
 
