@@ -17,7 +17,8 @@ import pytest
 
 from diar_sim.antmaze.env import AntMazeEnv
 from diar_sim.antmaze.gait import DEFAULT_GAIT, TrotGait, open_arena_trials
-from diar_sim.antmaze.generate import Navigator, bfs_next_cell, d4rl_cell, generate_antmaze, relabel
+from diar_sim.antmaze.generate import generate_antmaze, relabel
+from diar_sim.antmaze.navigate import Navigator, bfs_next_cell, d4rl_cell
 from diar_sim.antmaze.maps import MAPS
 
 N, CHUNK = 3000, 1000

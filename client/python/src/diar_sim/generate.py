@@ -27,16 +27,15 @@ the same bytes as an uninterrupted one. When all chunks exist they are merged in
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
+from .chunks import chunk_path, finished_attrs, open_parts, run_chunks
 from .controller import WaypointController
 from .mazes import REWARD_THRESHOLD, MazeSpec, frame_description, get_maze, make_pointmaze, set_ball_state, set_marker
 
@@ -177,23 +176,6 @@ def _manifest(spec: MazeSpec, steps: int, seed: int, noise: float, chunk: int) -
     }
 
 
-def _write_atomic(path: Path, writer) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        writer(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def _save_chunk(path: Path, rows: dict[str, np.ndarray], state_json: str) -> None:
-    _write_atomic(path, lambda f: np.savez(f, state_json=np.array(state_json), **rows))
-
-
-def _chunk_path(parts: Path, k: int) -> Path:
-    return parts / f"chunk_{k:06d}.npz"
-
-
 def _attrs(spec: MazeSpec, steps: int, seed: int, noise: float, stats: dict) -> dict:
     import gymnasium
     import gymnasium_robotics
@@ -253,7 +235,7 @@ def _merge(out: Path, parts: Path, nchunks: int, spec: MazeSpec, steps: int, see
         d_qvel = ds("infos/qvel", (steps, 2), np.float32)
         a = 0
         for k in range(nchunks):
-            with np.load(_chunk_path(parts, k)) as z:
+            with np.load(chunk_path(parts, k)) as z:
                 o = z["observations"]
                 b = a + len(o)
                 d_obs[a:b] = o
@@ -304,75 +286,26 @@ def generate(
     parts = out.with_name(out.name + ".parts")
     manifest = _manifest(spec, steps, seed, noise, chunk_size)
 
-    if force:
-        shutil.rmtree(parts, ignore_errors=True)
-        if out.exists():
-            out.unlink()
-    if out.exists() and not parts.exists():
-        import h5py
+    def same(attrs: dict) -> bool:
+        return (attrs.get("maze") == spec.name and int(attrs.get("num_steps", -1)) == steps
+                and int(attrs.get("seed", -1)) == seed
+                and float(attrs.get("action_noise_std", -1)) == noise
+                and attrs.get("generator_version") == __version__)
 
-        with h5py.File(out, "r") as f:
-            same = (f.attrs.get("maze") == spec.name and int(f.attrs.get("num_steps", -1)) == steps
-                    and int(f.attrs.get("seed", -1)) == seed
-                    and float(f.attrs.get("action_noise_std", -1)) == noise
-                    and f.attrs.get("generator_version") == __version__)
-            stats = {k: f.attrs[k].item() if hasattr(f.attrs[k], "item") else f.attrs[k]
-                     for k in ("goals_set", "goals_reached", "goals_timed_out", "success_rate")}
-        if not same:
-            raise FileExistsError(f"{out} exists with other settings; pass force=True / --force to overwrite")
+    done = finished_attrs(out, parts, force, same)
+    if done is not None:
+        stats = {k: done[k].item() if hasattr(done[k], "item") else done[k]
+                 for k in ("goals_set", "goals_reached", "goals_timed_out", "success_rate")}
         print(f"{out} is already complete ({steps} steps); nothing to do", file=log)
         return {"complete": True, "resumed_from": steps, "steps_per_s": float("nan"), **stats}
 
-    parts.mkdir(parents=True, exist_ok=True)
-    mpath = parts / "manifest.json"
-    if mpath.exists():
-        old = json.loads(mpath.read_text())
-        if old != manifest:
-            raise RuntimeError(f"{parts} belongs to another run ({old}); use --force to start over")
-    else:
-        _write_atomic(mpath, lambda f: f.write(json.dumps(manifest, indent=1).encode()))
-    for stray in parts.glob("*.tmp"):
-        stray.unlink()
-
-    nchunks = -(-steps // chunk_size)
-    done_chunks = 0
-    while done_chunks < nchunks and _chunk_path(parts, done_chunks).exists():
-        done_chunks += 1
-
+    open_parts(parts, manifest)
     g = _Generator(spec, seed, noise)
-    if done_chunks:
-        with np.load(_chunk_path(parts, done_chunks - 1)) as z:
-            st = json.loads(str(z["state_json"][()]))
-        expected = min(done_chunks * chunk_size, steps)
-        if st["t"] != expected:
-            raise RuntimeError(f"chunk {done_chunks - 1} ends at step {st['t']}, expected {expected}")
-        g.restore(st)
-        print(f"resuming {out} at step {g.t} ({done_chunks}/{nchunks} chunks present)", file=log)
-    start_t = g.t
-
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=steps, initial=start_t, unit="step", unit_scale=True, mininterval=2.0,
-                   desc=f"{spec.d4rl_env_id}", file=sys.stderr, dynamic_ncols=True)
-    t0 = time.perf_counter()
-    written = 0
-    try:
-        for k in range(done_chunks, nchunks):
-            n = min(chunk_size, steps - g.t)
-            rows = g.run(n, bar)
-            state_json = json.dumps(g.state())
-            _save_chunk(_chunk_path(parts, k), rows, state_json)
-            # continue from the saved state itself, exactly as a resumed process would
-            g.restore(json.loads(state_json))
-            written += 1
-            if stop_after_chunks is not None and written >= stop_after_chunks and k + 1 < nchunks:
-                return {"complete": False, "resumed_from": start_t, "t": g.t, **_stats(g)}
-    finally:
-        if bar is not None:
-            bar.close()
-    elapsed = time.perf_counter() - t0
+    run = run_chunks(g, out, parts, steps, chunk_size, unit="step", desc=f"{spec.d4rl_env_id}", progress=progress,
+                     stop_after_chunks=stop_after_chunks, stats=lambda: _stats(g), log=log)
+    if not run["complete"]:
+        return run
+    start_t, elapsed, nchunks = run["resumed_from"], run["elapsed_s"], run["nchunks"]
     stats = _stats(g)
     _merge(out, parts, nchunks, spec, steps, seed, noise, stats)
     shutil.rmtree(parts, ignore_errors=True)

@@ -95,7 +95,6 @@ import json
 import os
 import shutil
 import sys
-import time
 import zlib
 from dataclasses import asdict
 from pathlib import Path
@@ -103,81 +102,19 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__
-from ..generate import _chunk_path, _save_chunk, _write_atomic
+from ..chunks import chunk_path, finished_attrs, open_parts, run_chunks
 from .ant_xml import CTRL_LIMIT, FRAME_SKIP
 from .env import GOAL_RADIUS, RESET_POS_NOISE, RESET_VEL_STD, AntMazeEnv, sample_goal
 from .gait import DEFAULT_GAIT, GaitParams, TrotGait, noisy_action
-from .maps import MAPS, AntMazeMap, d4rl_xy_to_rowcol
+from .maps import MAPS
+from .navigate import Navigator
 from .tasks import AntMazeTask, get_task
 
 DEFAULT_CHUNK = 100_000
 DEFAULT_NUM_SAMPLES = 1_000_000
 ACTION_NOISE = 0.2
 MAX_EPISODE_STEPS = 1000  # ts >= 1000 ends an episode: 1001 transitions
-WAYPOINT_NOISE = 1.0  # next cell's centre + U(0, 1) per axis
 START_NOISE = 1.0  # multi-start cell centre + U(0, 1) per axis
-_NEIGHBOURS = ((0, -1), (0, 1), (1, 0), (-1, 0))  # left, right, down, up (D4RL's BFS order)
-
-
-#: D4RL's ``_xy_to_rowcol`` (floored cells, coordinates clamped at >= 0).
-d4rl_cell = d4rl_xy_to_rowcol
-
-
-def bfs_next_cell(grid: np.ndarray, current: tuple[int, int], target: tuple[int, int]):
-    """The cell after ``current`` on a shortest 4-connected path to ``target`` over the non-wall
-    cells of ``grid`` (1 = wall), searched from ``target`` layer by layer with neighbours in
-    D4RL's order (left, right, down, up): the first searched cell adjacent to ``current``.
-    ``target`` when ``current == target``; ``None`` when no path exists. ``current`` itself may
-    be a wall (it is never entered, only looked for)."""
-    if current == target:
-        return target
-    h, w = grid.shape
-    seen = {target}
-    layer = [target]
-    while layer:
-        nxt = []
-        for c in layer:
-            for di, dj in _NEIGHBOURS:
-                n = (c[0] + di, c[1] + dj)
-                if n == current:
-                    return c
-                if 0 <= n[0] < h and 0 <= n[1] < w and not grid[n] and n not in seen:
-                    seen.add(n)
-                    nxt.append(n)
-        layer = nxt
-    return None
-
-
-class Navigator:
-    """D4RL's waypoint rule on a map (module doc), with a cache of BFS answers."""
-
-    def __init__(self, maze: AntMazeMap):
-        self.maze, self.grid = maze, maze.grid
-        self._cache: dict = {}
-        self.fallback_steps = 0
-
-    def _next(self, cur, tgt):
-        key = (cur, tgt)
-        if key not in self._cache:
-            self._cache[key] = bfs_next_cell(self.grid, cur, tgt)
-        return self._cache[key]
-
-    def waypoint(self, xy, goal, rng: np.random.Generator) -> np.ndarray:
-        h, w = self.grid.shape
-        i, j = d4rl_cell(xy)
-        cur = (min(i, h - 1), min(j, w - 1))
-        tgt = d4rl_cell(goal)
-        nxt = self._next(cur, tgt)
-        if nxt is None:  # D4RL raises here (module doc); use the geometric cell for this step
-            self.fallback_steps += 1
-            nxt = self._next(self.maze.xy_to_cell(xy), tgt)
-            if nxt is None:
-                return np.asarray(goal, dtype=np.float64)
-        if nxt == tgt:
-            return np.asarray(goal, dtype=np.float64)
-        return self.maze.cell_center(nxt) + rng.uniform(0.0, WAYPOINT_NOISE, size=2)
-
-
 def _salt(task: AntMazeTask) -> int:
     return zlib.crc32(task.d4rl_env_id.encode())
 
@@ -394,7 +331,7 @@ def _merge(out: Path, parts: Path, nchunks: int, attrs: dict, num_samples: int, 
              "qvel": ds("infos/qvel", (num_samples, 14), np.float32)}
         a = 0
         for k in range(nchunks):
-            with np.load(_chunk_path(parts, k)) as z:
+            with np.load(chunk_path(parts, k)) as z:
                 b = a + len(z["observations"])
                 for key, dset in d.items():
                     dset[a:b] = z[key]
@@ -437,73 +374,26 @@ def generate_antmaze(
     manifest = _manifest(task, num_samples, seed, noise, chunk_size, gait)
     goal = eval_goal(task, seed)
 
-    if force:
-        shutil.rmtree(parts, ignore_errors=True)
-        if out.exists():
-            out.unlink()
-    if out.exists() and not parts.exists():
-        import h5py
+    def same(attrs: dict) -> bool:
+        return (attrs.get("env_id") == task.d4rl_env_id and int(attrs.get("num_samples", -1)) == num_samples
+                and int(attrs.get("seed", -1)) == seed
+                and float(attrs.get("action_noise_std", -1)) == noise
+                and attrs.get("controller") == "diar_sim.antmaze.gait.TrotGait " + json.dumps(asdict(gait))
+                and attrs.get("generator_version") == __version__)
 
-        with h5py.File(out, "r") as f:
-            same = (f.attrs.get("env_id") == task.d4rl_env_id and int(f.attrs.get("num_samples", -1)) == num_samples
-                    and int(f.attrs.get("seed", -1)) == seed
-                    and float(f.attrs.get("action_noise_std", -1)) == noise
-                    and f.attrs.get("controller") == "diar_sim.antmaze.gait.TrotGait " + json.dumps(asdict(gait))
-                    and f.attrs.get("generator_version") == __version__)
-            stats = {k: f.attrs[k].item() for k in _STAT_KEYS if k in f.attrs}
-        if not same:
-            raise FileExistsError(f"{out} exists with other settings; pass force=True / --force to overwrite")
+    done = finished_attrs(out, parts, force, same)
+    if done is not None:
+        stats = {k: done[k].item() for k in _STAT_KEYS if k in done}
         print(f"{out} is already complete ({num_samples} transitions); nothing to do", file=log)
         return {"complete": True, "resumed_from": num_samples, "steps_per_s": float("nan"), **stats}
 
-    parts.mkdir(parents=True, exist_ok=True)
-    mpath = parts / "manifest.json"
-    if mpath.exists():
-        old = json.loads(mpath.read_text())
-        if old != manifest:
-            raise RuntimeError(f"{parts} belongs to another run ({old}); use --force to start over")
-    else:
-        _write_atomic(mpath, lambda f: f.write(json.dumps(manifest, indent=1).encode()))
-    for stray in parts.glob("*.tmp"):
-        stray.unlink()
-
-    nchunks = -(-num_samples // chunk_size)
-    done_chunks = 0
-    while done_chunks < nchunks and _chunk_path(parts, done_chunks).exists():
-        done_chunks += 1
-
+    open_parts(parts, manifest)
     g = _Generator(task, seed, noise, gait)
-    if done_chunks:
-        with np.load(_chunk_path(parts, done_chunks - 1)) as z:
-            st = json.loads(str(z["state_json"][()]))
-        expected = min(done_chunks * chunk_size, num_samples)
-        if st["t"] != expected:
-            raise RuntimeError(f"chunk {done_chunks - 1} ends at row {st['t']}, expected {expected}")
-        g.restore(st)
-        print(f"resuming {out} at transition {g.t} ({done_chunks}/{nchunks} chunks present)", file=log)
-    start_t = g.t
-
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=num_samples, initial=start_t, unit="step", unit_scale=True, mininterval=2.0,
-                   desc=task.d4rl_env_id, file=sys.stderr, dynamic_ncols=True)
-    t0 = time.perf_counter()
-    written = 0
-    try:
-        for k in range(done_chunks, nchunks):
-            rows = g.run(min(chunk_size, num_samples - g.t), bar)
-            state_json = json.dumps(g.state())
-            _save_chunk(_chunk_path(parts, k), rows, state_json)
-            g.restore(json.loads(state_json))  # continue from the saved state, as a resumed process would
-            written += 1
-            if stop_after_chunks is not None and written >= stop_after_chunks and k + 1 < nchunks:
-                return {"complete": False, "resumed_from": start_t, "t": g.t, **g.stats()}
-    finally:
-        if bar is not None:
-            bar.close()
-    elapsed = time.perf_counter() - t0
+    run = run_chunks(g, out, parts, num_samples, chunk_size, unit="transition", desc=task.d4rl_env_id,
+                     progress=progress, stop_after_chunks=stop_after_chunks, stats=g.stats, log=log)
+    if not run["complete"]:
+        return run
+    start_t, elapsed, nchunks = run["resumed_from"], run["elapsed_s"], run["nchunks"]
     stats = g.stats()
     extra = _merge(out, parts, nchunks, _attrs(task, num_samples, seed, noise, gait, stats, goal), num_samples, goal)
     stats.update(extra)
