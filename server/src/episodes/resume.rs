@@ -25,7 +25,7 @@ pub struct Restored {
     pub last: Option<(Vec<f32>, StepOutcome)>,
     /// When the episode started (Unix time, milliseconds).
     pub started_unix_ms: i64,
-    /// Times it was resumed before.
+    /// Times it has been resumed (on any server), this resume included.
     pub resumes: u64,
 }
 

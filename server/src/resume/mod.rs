@@ -67,14 +67,15 @@ impl Resumer {
         }
         Ok(state)
     }
+}
 
-    /// Counts one ResumeEpisode attempt that ended with `result`.
-    pub fn count<T>(&self, result: &Result<T, ServeError>, already_live: bool) {
-        self.metrics.resume(match result {
-            Ok(_) if already_live => "already_live",
-            Ok(_) => "resumed",
-            Err(e) => outcome(e),
-        });
+/// The metric label of a ResumeEpisode attempt that ended with `result` (`true` in it: the
+/// episode was live here already in the token's state).
+pub fn outcome_of<T>(result: &Result<(T, bool), ServeError>) -> &'static str {
+    match result {
+        Ok((_, true)) => "already_live",
+        Ok((_, false)) => "resumed",
+        Err(e) => outcome(e),
     }
 }
 

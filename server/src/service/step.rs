@@ -33,11 +33,8 @@ pub(crate) fn start(
 /// Resumes the episode `token` holds (the caller has checked that new work is accepted); `true`
 /// when it was live here already in that state. Every attempt is counted by outcome.
 pub(crate) fn resume(state: &Shared, token: &[u8]) -> Result<(Arc<EpisodeEntry>, bool), ServeError> {
-    let Some(resumer) = &state.resumer else {
-        state.metrics.resume(crate::resume::outcome(&ServeError::ResumeDisabled));
-        return Err(ServeError::ResumeDisabled);
-    };
     let result = (|| {
+        let resumer = state.resumer.as_ref().ok_or(ServeError::ResumeDisabled)?;
         let st = resumer.open(token)?;
         let model = state.registry.resolve(&st.model).map_err(|_| ServeError::VersionNotLoaded {
             model: st.model.clone(),
@@ -47,7 +44,7 @@ pub(crate) fn resume(state: &Shared, token: &[u8]) -> Result<(Arc<EpisodeEntry>,
         let parts = convert::restore(&model, st, token)?;
         state.episodes.resume(model, parts, Arc::clone(resumer))
     })();
-    resumer.count(&result, result.as_ref().is_ok_and(|r| r.1));
+    state.metrics.resume(crate::resume::outcome_of(&result));
     if let Ok((entry, live)) = &result {
         tracing::info!(episode = %entry.id, model = %entry.model.name, version = %entry.model.version,
             step = crate::episodes::lock(&entry.stats).counters.steps, already_live = live, "episode resumed");
