@@ -1,7 +1,8 @@
 """Sanity checks that a trained bundle learned something, run in real MuJoCo.
 
     python -m diar_sim.checks skill-replay --bundle DIR --dataset FILE.hdf5 [--segments 200]
-    python -m diar_sim.checks value-map --bundle DIR --maze umaze --out v.png
+    python -m diar_sim.checks value-map --bundle DIR --out v.png \
+        [--maze umaze|medium|large|antmaze-umaze|antmaze-medium|antmaze-large] [--resolution N]
     python -m diar_sim.checks loss-curves --run RUN_DIR [--out DIR] [--diar-bin PATH]
     python -m diar_sim.checks sampler --server HOST:PORT --model NAME --bundle DIR --dataset FILE.hdf5 \
         [--sampler ddim:10 --sampler ddpm:5] [--segments 48] [--samples 64]
@@ -35,7 +36,12 @@
   moving start: the data's spread at one state), which also give the data's rate. A low oracle says the prior rarely proposes staying; a
   high oracle with a low choice says Q cannot tell.
 * ``value-map``: V(x, y, vx = vy = 0) on a grid over the maze, drawn as a heat-map PNG with the
-  walls and the evaluation goal; reports whether V rises toward the goal.
+  walls and the evaluation goal; reports whether V rises toward the goal (Spearman of the cells'
+  mean V with minus their shortest-path distance to the goal cell). ``--maze antmaze-*`` does the
+  same for an AntMaze bundle (29-dim observations) in D4RL's AntMaze frame: the ant standing at
+  rest in its nominal pose (the env's ``qpos0``, zero velocities) with its torso moved to each
+  grid point, and the goal at the mean of the evaluation goal's per-reset draws, whose square is
+  drawn too (:mod:`diar_sim.checks.value_map_antmaze`).
 * ``loss-curves``: runs the Rust CLI's ``diar plot RUN_DIR`` (the one implementation of the loss
   plots, ``RUN_DIR/plots/<stage>.png``) and copies the PNGs to ``--out`` as ``loss_<stage>.png``.
 """
@@ -49,9 +55,10 @@ from .ranks import average_ranks, spearman, spearman_with_ties
 from .sampler import sampler_check
 from .skill_replay import skill_replay
 from .value_map import value_map
+from .value_map_antmaze import value_map_antmaze
 
 __all__ = [
     "average_ranks", "cell_distances", "cell_of", "execute_skill", "goal_path_distances", "held_flags",
     "hold_check", "loss_curves", "main", "sampler_check", "skill_replay", "spearman", "spearman_with_ties",
-    "value_map",
+    "value_map", "value_map_antmaze",
 ]

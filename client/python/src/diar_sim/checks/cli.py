@@ -11,6 +11,7 @@ from .loss_curves import loss_curves
 from .sampler import sampler_check
 from .skill_replay import skill_replay
 from .value_map import value_map
+from .value_map_antmaze import ANTMAZE_MAZES
 
 
 def main(argv=None) -> int:
@@ -25,8 +26,11 @@ def main(argv=None) -> int:
     r.add_argument("--seed", type=int, default=0)
     v = sub.add_parser("value-map")
     v.add_argument("--bundle", required=True)
-    v.add_argument("--maze", default="umaze", choices=["umaze", "medium", "large"])
+    v.add_argument("--maze", default="umaze", choices=["umaze", "medium", "large", *ANTMAZE_MAZES],
+                   help="maze2d layout, or antmaze-* for an AntMaze bundle (29-dim observations)")
     v.add_argument("--out", required=True)
+    v.add_argument("--resolution", type=int, default=None,
+                   help="grid points per cell side (default 24 for maze2d's 1 m cells, 8 for AntMaze's 4 m)")
     lc = sub.add_parser("loss-curves")
     lc.add_argument("--run", required=True)
     lc.add_argument("--out", default=None, help="copy the PNGs here as loss_<stage>.png")
@@ -60,7 +64,7 @@ def main(argv=None) -> int:
     elif a.cmd == "loss-curves":
         res = loss_curves(a.run, a.out, a.diar_bin)
     else:
-        res = value_map(a.bundle, a.maze, a.out)
+        res = value_map(a.bundle, a.maze, a.out, a.resolution)
     json.dump(res, sys.stdout, indent=2)
     print()
     return 0

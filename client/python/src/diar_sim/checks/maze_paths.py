@@ -31,6 +31,13 @@ def cell_of(grid: np.ndarray, x, y) -> tuple:
 
 
 def goal_path_distances(spec) -> np.ndarray:
-    """Shortest-path distance in cells from every free cell to the evaluation goal's cell."""
+    """Shortest-path distance in cells from every free cell to the evaluation goal's cell: the
+    cell of a maze2d :class:`~diar_sim.mazes.MazeSpec`'s evaluation goal, or the one G cell of an
+    AntMaze evaluation map (:class:`~diar_sim.antmaze.maps.AntMazeMap`, whose goal is drawn per
+    reset inside that cell)."""
+    if hasattr(spec, "goal_cells"):  # AntMazeMap: 4 m cells in D4RL's frame, not maze2d's
+        if len(spec.goal_cells) != 1:
+            raise ValueError(f"map {spec.name!r}: needs exactly one G cell (an evaluation map)")
+        return cell_distances(spec.grid, spec.goal_cells[0])
     goal = spec.eval_goal_xy()
     return cell_distances(spec.grid, tuple(int(i) for i in cell_of(spec.grid, goal[0], goal[1])))
