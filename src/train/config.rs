@@ -243,6 +243,10 @@ pub struct QvStage {
     pub value_states: ValueStates,
     /// Build the replay buffer from every `buffer_stride`-th segment.
     pub buffer_stride: usize,
+    /// Also keep every segment that ends at a terminal (the only segments with reward in
+    /// AntMaze's data), whatever `buffer_stride` drops: one per arrival at the goal, so a stride
+    /// of 8 would otherwise keep one arrival in eight.
+    pub keep_terminal_segments: bool,
     /// StepLR: multiply the learning rate by `lr_gamma` every `lr_step_every` steps (0 = off).
     pub lr_step_every: u64,
     /// StepLR factor.
@@ -276,6 +280,7 @@ impl Default for QvStage {
             pool_states: 0,
             value_states: ValueStates::Current,
             buffer_stride: 1,
+            keep_terminal_segments: false,
             lr_step_every: 50 * 7800,
             lr_gamma: 0.3,
             eval_every: 1000,

@@ -127,6 +127,13 @@ impl Buffer {
     }
 }
 
+/// Every `stride`-th of the sorted segment `ids` (the first included), plus every other id that
+/// `keep` accepts, in their order.
+pub(crate) fn strided_ids(ids: &[usize], stride: usize, keep: impl Fn(usize) -> bool) -> Vec<usize> {
+    let stride = stride.max(1);
+    ids.iter().enumerate().filter(|&(k, &id)| k % stride == 0 || keep(id)).map(|(_, &id)| id).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use candle_core::DType;
@@ -191,5 +198,13 @@ mod tests {
         let got = buf.bootstrap(&v, &q, &[1, 3], &Device::Cpu).unwrap().to_vec1::<f32>().unwrap();
         let next = take(&buf.next, 4, &[1, 3], &Device::Cpu).unwrap();
         assert_eq!(got, v.forward(&next).unwrap().to_vec1::<f32>().unwrap());
+    }
+
+    #[test]
+    fn a_stride_keeps_every_kth_segment_and_the_kept_ones_besides() {
+        let ids: Vec<usize> = (10..30).collect();
+        assert_eq!(strided_ids(&ids, 8, |_| false), vec![10, 18, 26]);
+        assert_eq!(strided_ids(&ids, 8, |id| id == 13 || id == 18 || id == 29), vec![10, 13, 18, 26, 29]);
+        assert_eq!(strided_ids(&ids, 0, |_| false), ids);
     }
 }

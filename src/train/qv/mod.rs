@@ -1,7 +1,8 @@
 //! Stage 3: twin Q and V trained together (paper Algorithm 1, Eq. 7–9).
 //!
-//! The replay buffer holds (s_t, z_t, R, s_{t+H}, done) for every `buffer_stride`-th segment, z_t
-//! the encoder's posterior mean. Each step:
+//! The replay buffer holds (s_t, z_t, R, s_{t+H}, done) for every `buffer_stride`-th segment
+//! (with `keep_terminal_segments`, also every segment that ends at a terminal), z_t the
+//! encoder's posterior mean. Each step:
 //! * **V** (Eq. 7): for a batch of states with `num_latents` latents sampled from μψ at those
 //!   states, `L_V = mean L_τ²(min(Q̄1, Q̄2)(s, z̃) − V(s))` with the target twins Q̄;
 //! * **Q** (Eq. 8): for a prioritised batch, `y = R + γ_seg·(1 − done)·V(s_{t+H})` and
@@ -223,7 +224,7 @@ pub fn train(ctx: &mut StageContext<'_>, skill_weights: &HashMap<String, Tensor>
     let strided = |ids: &[usize]| -> Vec<usize> {
         let mut ids = ids.to_vec();
         ids.sort_unstable();
-        ids.into_iter().step_by(c.buffer_stride.max(1)).collect()
+        buffer::strided_ids(&ids, c.buffer_stride, |id| c.keep_terminal_segments && ctx.seg.done(id) == Some(true))
     };
     let encoder = SegmentEncoder { skill: &skill, seg: ctx.seg, stats: ctx.stats, device: dev };
     let mut buf = Buffer::build(&encoder, &strided(&ctx.split.train), ctx.progress)?;
