@@ -76,6 +76,13 @@ def sample_goal(maze: AntMazeMap, rng: np.random.Generator) -> np.ndarray:
     return np.maximum(xy, 0.0)
 
 
+def torso_upright(qpos) -> float:
+    """``info["upright"]`` of a state: the z component of the torso's z axis from the torso
+    quaternion ``qpos[3:7]`` (an observation's too): 1 upright, 0 on its side, < 0 flipped."""
+    w, x, y, z = np.asarray(qpos[3:7], dtype=np.float64) / np.linalg.norm(qpos[3:7])
+    return float(1.0 - 2.0 * (x * x + y * y))
+
+
 class AntMazeEnv(gym.Env):
     """Gymnasium env with D4RL antmaze-*-v2 evaluation semantics (see module doc).
 
@@ -115,8 +122,7 @@ class AntMazeEnv(gym.Env):
 
     def upright(self) -> float:
         """z component of the torso's z axis (1 upright, 0 on its side, -1 upside down)."""
-        w, x, y, z = self.data.qpos[3:7] / np.linalg.norm(self.data.qpos[3:7])
-        return float(1.0 - 2.0 * (x * x + y * y))
+        return torso_upright(self.data.qpos)
 
     def set_state(self, qpos, qvel) -> None:
         """Clean MuJoCo state with ``qpos`` (15,) and ``qvel`` (14,); derived quantities recomputed."""

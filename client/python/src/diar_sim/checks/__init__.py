@@ -1,6 +1,6 @@
 """Sanity checks that a trained bundle learned something, run in real MuJoCo.
 
-    python -m diar_sim.checks skill-replay --bundle DIR --dataset FILE.hdf5 [--segments 200]
+    python -m diar_sim.checks skill-replay --bundle DIR --dataset FILE.hdf5 [--segments 200] [--seed 0]
     python -m diar_sim.checks value-map --bundle DIR --out v.png \
         [--maze umaze|medium|large|antmaze-umaze|antmaze-medium|antmaze-large] [--resolution N]
     python -m diar_sim.checks loss-curves --run RUN_DIR [--out DIR] [--diar-bin PATH]
@@ -14,7 +14,12 @@
   executes π(a | s, z) (mean) closed-loop for H steps in PointMaze; reports the mean final-position
   error against the dataset's s_{t+H}, the state decoder's prediction error, and two baselines:
   the dataset's own actions replayed open-loop (the simulator's reproducibility) and the policy
-  with a latent of another segment (how much the latent matters).
+  with a latent of another segment (how much the latent matters). An AntMaze dataset (its
+  ``env_id`` attribute ``antmaze-*``; a 29-dim bundle) runs the same on D4RL's ant, the exact
+  dataset state set with ``set_state(obs[:15], obs[15:])`` on the task's generation map, with
+  segments that do not span an episode's end (``timeouts``); errors are of the torso (x, y), and
+  it adds the fraction of each kind of rollout that ends flipped (``upright`` < 0) and the median
+  replay error (:mod:`diar_sim.checks.skill_replay_antmaze`).
 * ``sampler``: compares the served samplers (``KIND:STEPS``; for ``ddpm`` STEPS are the extra
   steps at t = 1) on held-out dataset states. For each segment it asks the server for a plan with
   every candidate latent (``Plan``, same seed for every sampler) and reports how far the samples
@@ -54,11 +59,12 @@ from .maze_paths import cell_distances, cell_of, goal_path_distances
 from .ranks import average_ranks, spearman, spearman_with_ties
 from .sampler import sampler_check
 from .skill_replay import skill_replay
+from .skill_replay_antmaze import antmaze_skill_replay
 from .value_map import value_map
 from .value_map_antmaze import value_map_antmaze
 
 __all__ = [
-    "average_ranks", "cell_distances", "cell_of", "execute_skill", "goal_path_distances", "held_flags",
-    "hold_check", "loss_curves", "main", "sampler_check", "skill_replay", "spearman", "spearman_with_ties",
-    "value_map", "value_map_antmaze",
+    "antmaze_skill_replay", "average_ranks", "cell_distances", "cell_of", "execute_skill", "goal_path_distances",
+    "held_flags", "hold_check", "loss_curves", "main", "sampler_check", "skill_replay", "spearman",
+    "spearman_with_ties", "value_map", "value_map_antmaze",
 ]

@@ -21,9 +21,10 @@ def main(argv=None) -> int:
     sub = ap.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("skill-replay")
     r.add_argument("--bundle", required=True)
-    r.add_argument("--dataset", required=True)
+    r.add_argument("--dataset", required=True,
+                   help="maze2d-* (PointMaze) or antmaze-* (D4RL's ant) HDF5 file, told apart by its env_id attribute")
     r.add_argument("--segments", type=int, default=200)
-    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--seed", type=int, default=0, help="seeds the segments' draw and the env")
     v = sub.add_parser("value-map")
     v.add_argument("--bundle", required=True)
     v.add_argument("--maze", default="umaze", choices=["umaze", "medium", "large", *ANTMAZE_MAZES],

@@ -21,7 +21,7 @@ def hold_check(server: str, model: str, bundle_dir: str, dataset: str, states: i
     opts = {"mode": "no_revaluation"} if sampler is None else sampler_options(sampler)
     b = Bundle(bundle_dir)
     h = b.horizon
-    maze, obs, act = read_dataset(dataset)
+    maze, obs, act, _ = read_dataset(dataset)
     spec = get_maze(maze)
     goal = spec.eval_goal_xy()
     inside = np.linalg.norm(obs[:, :2] - goal, axis=1) <= REWARD_THRESHOLD

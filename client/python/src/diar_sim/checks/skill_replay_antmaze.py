@@ -1,0 +1,60 @@
+"""``skill-replay`` on AntMaze datasets (29-dim observations, 8-dim actions, D4RL's ant).
+
+D4RL's AntMaze observation is the whole MuJoCo state, ``qpos[:15] ++ qvel[:14]``, so
+:meth:`~diar_sim.antmaze.env.AntMazeEnv.set_state` puts the ant exactly at a dataset state. The
+env is built on the map the data was collected on: the generation map of the file's ``env_id``
+task (:attr:`diar_sim.antmaze.tasks.AntMazeTask.generation_map`). Steps are the env's (actions
+clipped to [-1, 1], torques 30 a, 5 x 0.02 s), as the generator's. Besides the errors of
+:func:`diar_sim.checks.skill_replay.replay_report` it reports, per rollout kind, the fraction
+that end flipped (``info["upright"]`` < 0 after the last step), and the median of the replayed
+data's error: the file stores states and actions in float32 while the generator stepped in
+float64, and contacts amplify that rounding in a few windows (mostly ~1e-6 m, a few 1e-2 m over 20
+steps), so the median is the simulator check and the mean includes those windows."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..model_np import Bundle
+from .skill_replay import replay_finals, replay_report
+
+
+def antmaze_rollout(b: Bundle, env, obs):
+    """``rollout(t, latent=None, actions=None)``: from ``obs[t]``, H steps of π(a | s, z) (mean)
+    closed-loop with ``latent``, or of the given actions; returns the final observation (29,)."""
+
+    def rollout(t, latent=None, actions=None):
+        s = np.asarray(obs[t], dtype=np.float64)
+        env.set_state(s[:15], s[15:])
+        for k in range(b.horizon):
+            a = b.env_action(b.policy(b.normalize(s), latent)[0]) if actions is None else actions[k]
+            s = env.step(np.asarray(a, dtype=np.float64))[0]
+        return s
+
+    return rollout
+
+
+def antmaze_skill_replay(b: Bundle, maze: str, obs, act, starts, s_seq, z, seed: int) -> dict:
+    """The skill-replay report of an AntMaze dataset of task ``maze`` (a D4RL id)."""
+    from ..antmaze.env import AntMazeEnv, torso_upright
+    from ..antmaze.maps import MAPS
+    from ..antmaze.tasks import get_task
+
+    task = get_task(maze)
+    env = AntMazeEnv(MAPS[task.generation_map], seed=seed)
+    finals = replay_finals(b, obs, act, starts, z, antmaze_rollout(b, env, obs))
+    flipped = [float(np.mean([torso_upright(s[:15]) < 0 for s in f])) for f in finals]
+    data_err = np.linalg.norm(finals[1][:, :2] - obs[starts + b.horizon, :2], axis=1)
+    report = {}
+    for key, val in replay_report(b, maze, obs, starts, s_seq, z, finals).items():
+        report[key] = val
+        if key == "maze":
+            report["map"] = task.generation_map
+        elif key == "dataset_actions_replayed_error":
+            report["dataset_actions_replayed_error_median"] = float(np.median(data_err))
+    return {
+        **report,
+        "policy_flipped_fraction": flipped[0],
+        "dataset_actions_replayed_flipped_fraction": flipped[1],
+        "other_segment_latent_flipped_fraction": flipped[2],
+    }
