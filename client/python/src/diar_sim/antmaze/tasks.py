@@ -52,6 +52,12 @@ TASKS: dict[str, AntMazeTask] = {
 }
 
 
+def is_antmaze_id(name: str) -> bool:
+    """Whether ``name`` names an AntMaze task or map (``antmaze-...``, with or without the
+    ``diar_sim/`` namespace), as opposed to a maze2d one."""
+    return str(name).split("/")[-1].startswith("antmaze-")
+
+
 def get_task(name: str) -> AntMazeTask:
     """A task by its D4RL id, with or without the ``-v2`` suffix or the namespace:
     ``"antmaze-umaze-diverse"`` -> ``antmaze-umaze-diverse-v2``."""

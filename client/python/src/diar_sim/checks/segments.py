@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..model_np import Bundle
-from .value_map_antmaze import is_antmaze
+from ..antmaze.tasks import is_antmaze_id
 
 
 def _maze_from_attrs(f) -> str:
@@ -20,7 +20,7 @@ def _maze_from_attrs(f) -> str:
     env_id = f.attrs.get("env_id", "")
     if isinstance(env_id, bytes):
         env_id = env_id.decode()
-    if is_antmaze(env_id):
+    if is_antmaze_id(env_id):
         from ..antmaze.tasks import get_task
 
         try:
@@ -42,7 +42,7 @@ def read_dataset(dataset: str):
     with h5py.File(dataset, "r") as f:
         maze = _maze_from_attrs(f)
         obs, act = f["observations"][:], f["actions"][:]
-        resets = f["timeouts"][:].astype(bool) if is_antmaze(maze) else np.zeros(len(obs), bool)
+        resets = f["timeouts"][:].astype(bool) if is_antmaze_id(maze) else np.zeros(len(obs), bool)
     return maze, obs, act, resets
 
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from ..model_np import Bundle
 from .segments import encoded_segments
-from .value_map_antmaze import is_antmaze
+from ..antmaze.tasks import is_antmaze_id
 
 
 def replay_finals(b: Bundle, obs, act, starts, z, rollout) -> np.ndarray:
@@ -66,7 +66,7 @@ def _pointmaze_rollout(b: Bundle, maze: str, obs, seed: int):
 def skill_replay(bundle_dir: str, dataset: str, segments: int = 200, seed: int = 0) -> dict:
     b = Bundle(bundle_dir)
     maze, obs, act, starts, s_seq, z, _ = encoded_segments(b, dataset, segments, seed)
-    if is_antmaze(maze):
+    if is_antmaze_id(maze):
         from .skill_replay_antmaze import antmaze_skill_replay
 
         return antmaze_skill_replay(b, maze, obs, act, starts, s_seq, z, seed)

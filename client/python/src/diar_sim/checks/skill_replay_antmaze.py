@@ -45,15 +45,10 @@ def antmaze_skill_replay(b: Bundle, maze: str, obs, act, starts, s_seq, z, seed:
     finals = replay_finals(b, obs, act, starts, z, antmaze_rollout(b, env, obs))
     flipped = [float(np.mean([torso_upright(s[:15]) < 0 for s in f])) for f in finals]
     data_err = np.linalg.norm(finals[1][:, :2] - obs[starts + b.horizon, :2], axis=1)
-    report = {}
-    for key, val in replay_report(b, maze, obs, starts, s_seq, z, finals).items():
-        report[key] = val
-        if key == "maze":
-            report["map"] = task.generation_map
-        elif key == "dataset_actions_replayed_error":
-            report["dataset_actions_replayed_error_median"] = float(np.median(data_err))
     return {
-        **report,
+        **replay_report(b, maze, obs, starts, s_seq, z, finals),
+        "map": task.generation_map,
+        "dataset_actions_replayed_error_median": float(np.median(data_err)),
         "policy_flipped_fraction": flipped[0],
         "dataset_actions_replayed_flipped_fraction": flipped[1],
         "other_segment_latent_flipped_fraction": flipped[2],

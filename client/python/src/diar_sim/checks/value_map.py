@@ -14,9 +14,10 @@ def value_map(bundle_dir: str, maze: str, out: str, resolution: int | None = Non
     """maze2d ``umaze`` / ``medium`` / ``large`` (V(x, y, v = 0), ``resolution`` points per 1 m
     cell, default 24), or AntMaze ``antmaze-umaze`` / ``antmaze-medium`` / ``antmaze-large``
     (:func:`.value_map_antmaze.value_map_antmaze`, per 4 m cell, default 8)."""
-    from .value_map_antmaze import is_antmaze, value_map_antmaze
+    from ..antmaze.tasks import is_antmaze_id
+    from .value_map_antmaze import value_map_antmaze
 
-    if is_antmaze(maze):
+    if is_antmaze_id(maze):
         return value_map_antmaze(bundle_dir, maze, out, 8 if resolution is None else resolution)
     resolution = 24 if resolution is None else resolution
     import matplotlib

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..antmaze.maps import CELL_SIZE, MAZE_MAPS, AntMazeMap, get_map
-from ..antmaze.tasks import get_task
+from ..antmaze.tasks import get_task, is_antmaze_id
 from ..model_np import Bundle
 from .maze_paths import goal_path_distances
 from .ranks import spearman
@@ -23,10 +23,6 @@ from .ranks import spearman
 #: ``--maze`` values of the AntMaze maps (a D4RL task id such as ``antmaze-umaze-diverse-v2`` is
 #: also accepted by :func:`antmaze_map`).
 ANTMAZE_MAZES = tuple(f"antmaze-{size}" for size in MAZE_MAPS)
-
-
-def is_antmaze(maze: str) -> bool:
-    return str(maze).split("/")[-1].startswith("antmaze-")
 
 
 def antmaze_map(maze: str) -> AntMazeMap:

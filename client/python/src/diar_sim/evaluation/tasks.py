@@ -130,8 +130,10 @@ def eval_task(env) -> EvalTask:
         return env
     from .episodes import maze_of
 
+    from ..antmaze.tasks import is_antmaze_id
+
     e = str(env).split("/")[-1]
-    if e.startswith("antmaze-"):
+    if is_antmaze_id(e):
         try:
             return _antmaze(e)
         except ValueError:
