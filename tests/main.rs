@@ -7,6 +7,7 @@
 //! * `bundle`: save → load round trip and each corrupt-bundle error.
 //! * `baseline`: the action-level bundle kind, IQL and TD3+BC on tiny data, served over gRPC.
 //! * `q_ascent`: the Q-guided candidate refinement option.
+//! * `ranker`: how a plan picks its latent (min(Q1, Q2) or V of the predicted end state).
 //! * `fused`: the fused CPU planner path against the candle networks.
 //! * `resume`: episode snapshots (what a resume token carries) continue episodes exactly.
 
@@ -23,6 +24,7 @@ mod models;
 mod np_parity;
 mod planner;
 mod q_ascent;
+mod ranker;
 mod resume;
 mod sampler;
 mod train;

@@ -73,6 +73,7 @@ fn options(mode: Mode) -> EpisodeOptions {
         mode,
         revaluation: RevaluationOptions::default(),
         q_ascent: Default::default(),
+        ranker: Default::default(),
     }
 }
 

@@ -260,6 +260,9 @@ struct EpisodeArgs {
     /// Length of each Q-ascent step, in latent units.
     #[arg(long)]
     q_ascent_step: Option<f64>,
+    /// How a plan picks its latent: q (the paper) or future_value (V of the predicted end state).
+    #[arg(long)]
+    ranker: Option<String>,
 }
 
 impl EpisodeArgs {
@@ -279,6 +282,7 @@ impl EpisodeArgs {
             reuse_steps: self.reuse_steps,
             q_ascent_steps: self.q_ascent_steps,
             q_ascent_step: self.q_ascent_step,
+            ranker: self.ranker.clone(),
         }
     }
 

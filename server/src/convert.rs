@@ -108,6 +108,7 @@ pub fn options_to_pb(o: &EpisodeOptions, schedule: &Schedule) -> pb::EpisodeOpti
         reuse_steps: Some(o.revaluation.reuse_steps),
         q_ascent_steps: Some(o.q_ascent.steps),
         q_ascent_step: Some(o.q_ascent.step_size),
+        ranker: Some(o.ranker.name().into()),
     }
 }
 

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use crate::diffusion::{SamplerConfig, ScheduleConfig};
 use super::checks::{self, invalid};
 use crate::error::BundleError;
-use crate::planner::QAscent;
+use crate::planner::{QAscent, Ranker};
 use crate::models::{DenoiserConfig, AuxDenoiserConfig, QConfig, SkillConfig, ValueConfig};
 
 /// The manifest format this build writes.
@@ -77,11 +77,15 @@ pub struct PlannerDefaults {
     /// Q-guided latent refinement ([`crate::planner::QAscent`]; off unless the manifest sets it).
     #[serde(skip_serializing_if = "QAscent::is_off")]
     pub q_ascent: QAscent,
+    /// How plans pick their latent ([`crate::planner::Ranker`]; min(Q1, Q2) unless the manifest
+    /// says otherwise).
+    #[serde(skip_serializing_if = "Ranker::is_q")]
+    pub ranker: Ranker,
 }
 
 impl Default for PlannerDefaults {
     fn default() -> Self {
-        Self { num_samples: 500, sampler: SamplerConfig::default(), guidance_weight: 0.0, q_ascent: QAscent::default() }
+        Self { num_samples: 500, sampler: SamplerConfig::default(), guidance_weight: 0.0, q_ascent: QAscent::default(), ranker: Ranker::Q }
     }
 }
 

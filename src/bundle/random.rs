@@ -99,6 +99,7 @@ impl RandomBundleSpec {
                 sampler: SamplerConfig::Ddim { steps: 10.min(self.diffusion_steps), eta: 0.0, extra_steps: 0 },
                 guidance_weight: 0.0,
                 q_ascent: Default::default(),
+                ranker: Default::default(),
             },
             normalization: Normalization::identity(o, a),
             action_low: vec![-1.0; a],

@@ -52,6 +52,48 @@ pub struct EpisodeOptions {
     /// Q-guided refinement of the sampled candidates (off by default).
     #[serde(default)]
     pub q_ascent: QAscent,
+    /// How a plan picks its latent among the candidates (the paper's min(Q1, Q2) by default).
+    #[serde(default)]
+    pub ranker: Ranker,
+}
+
+/// How a plan picks its latent z* among the n candidates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Ranker {
+    /// The paper (Algorithm 2, line 6): argmax of min(Q1, Q2)(s, z).
+    #[default]
+    Q,
+    /// A departure from the paper: argmax of V(ŝ_{t+H}), the value of each candidate's predicted
+    /// end state (the state decoder's mean f(s, z)). It ranks by what V says of where a skill
+    /// ends instead of by Q's estimate of it, for models whose Q extrapolates between proposals
+    /// while V is well ordered (docs/results_antmaze.md). Costs one state-decoder and V pass over
+    /// all n candidates per plan.
+    FutureValue,
+}
+
+impl Ranker {
+    /// Parses `q`, `future_value` (case-insensitive; `-` accepted for `_`).
+    pub fn parse(s: &str) -> Result<Self> {
+        match s.to_ascii_lowercase().replace('-', "_").as_str() {
+            "q" => Ok(Self::Q),
+            "future_value" => Ok(Self::FutureValue),
+            other => Err(Error::invalid("ranker", format!("unknown ranker {other:?} (q, future_value)"))),
+        }
+    }
+
+    /// The wire name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Q => "q",
+            Self::FutureValue => "future_value",
+        }
+    }
+
+    /// Whether it is the paper's ranker.
+    pub fn is_q(&self) -> bool {
+        *self == Self::Q
+    }
 }
 
 /// Q-guided latent refinement, a departure from the paper (off by default): after sampling, each
@@ -101,6 +143,9 @@ impl EpisodeOptions {
         }
         if !a.step_size.is_finite() || !(0.0..=10.0).contains(&a.step_size) {
             return Err(Error::invalid("q_ascent_step", format!("must be in [0, 10], got {}", a.step_size)));
+        }
+        if self.ranker == Ranker::FutureValue && !self.mode.uses_value() {
+            return Err(Error::invalid("ranker", "future_value ranks by V, which mode ldcq never evaluates"));
         }
         if r.max_resamples > 64 {
             return Err(Error::invalid("revaluation.max_resamples", format!("must be at most 64, got {}", r.max_resamples)));

@@ -1,7 +1,10 @@
 //! Batched plan construction (Algorithm 2, lines 4–8): sample n latents from μψ(z | s), rank
-//! them by min(Q1, Q2), keep z*, predict ŝ_{t+H} and evaluate V(ŝ_{t+H}).
+//! them by min(Q1, Q2) (or by another [`Ranker`]), keep z*, predict ŝ_{t+H} and evaluate
+//! V(ŝ_{t+H}).
 
-use super::{EpisodeOptions, Planner, PolicyNetworks};
+use candle_core::Tensor;
+
+use super::{EpisodeOptions, Planner, PolicyNetworks, Ranker};
 use crate::diffusion::SeededNoise;
 use crate::error::{Error, Result};
 
@@ -12,7 +15,7 @@ pub struct Plan {
     pub latents: Vec<f32>,
     /// min(Q1, Q2) of each latent, length n.
     pub q: Vec<f32>,
-    /// Index of the chosen latent (argmax of `q`).
+    /// Index of the chosen latent (argmax of `q` under the default ranker).
     pub best: usize,
     /// The chosen latent z*.
     pub z: Vec<f32>,
@@ -83,14 +86,19 @@ impl<M: PolicyNetworks> Planner<M> {
     }
 
     /// Lines 5–8 of Algorithm 2 for candidates `lat` (k, n, latent) of states `st` (k, obs):
-    /// min(Q1, Q2), argmax, the state decoder's ŝ_{t+H} and V(ŝ_{t+H}).
-    fn rank(&self, st: &candle_core::Tensor, lat: &candle_core::Tensor, opts: &EpisodeOptions, keep_candidates: bool) -> Result<Vec<PlanCore>> {
+    /// min(Q1, Q2), argmax of the ranker's score, the state decoder's ŝ_{t+H} and V(ŝ_{t+H}).
+    fn rank(&self, st: &Tensor, lat: &Tensor, opts: &EpisodeOptions, keep_candidates: bool) -> Result<Vec<PlanCore>> {
         let (k, latent) = (st.dim(0)?, self.nets.latent_dim());
         let q = self.nets.min_q(st, lat)?.to_vec2::<f32>()?;
         let lat_rows = lat.to_vec3::<f32>()?;
+        let (scores, what) = match opts.ranker {
+            Ranker::Q => (None, "Q"),
+            Ranker::FutureValue => (Some(self.future_values(st, lat)?), "V(ŝ_{t+H})"),
+        };
         let mut best = Vec::with_capacity(k);
         for (i, qs) in q.iter().enumerate() {
-            let b = argmax(qs).ok_or_else(|| Error::Planning(format!("every Q value of state {i} is non-finite")))?;
+            let row = scores.as_ref().map_or(qs, |s| &s[i]);
+            let b = argmax(row).ok_or_else(|| Error::Planning(format!("every {what} value of state {i} is non-finite")))?;
             best.push(b);
         }
         let zs: Vec<&[f32]> = best.iter().enumerate().map(|(i, &b)| lat_rows[i][b].as_slice()).collect();
@@ -111,6 +119,15 @@ impl<M: PolicyNetworks> Planner<M> {
                 }
             })
             .collect())
+    }
+
+    /// V(f(s, z)) of every candidate: (k, obs), (k, n, latent) → k rows of n values.
+    fn future_values(&self, st: &Tensor, lat: &Tensor) -> Result<Vec<Vec<f32>>> {
+        let (k, n, latent) = lat.dims3()?;
+        let obs = st.dim(1)?;
+        let st_rep = st.unsqueeze(1)?.broadcast_as((k, n, obs))?.contiguous()?.reshape((k * n, obs))?;
+        let future = self.nets.predict_future(&st_rep, &lat.reshape((k * n, latent))?)?;
+        Ok(self.nets.value(&future)?.reshape((k, n))?.to_vec2::<f32>()?)
     }
 
     /// Stateless planning for raw observations (one seed each): every candidate, the choice,

@@ -125,6 +125,7 @@ impl Planner<Policy> {
                     mode: Mode::Diar,
                     revaluation: RevaluationOptions::default(),
                     q_ascent: m.planner.q_ascent,
+                    ranker: m.planner.ranker,
                 };
                 (defaults, b.schedule.clone(), b.device.clone())
             }
@@ -139,6 +140,7 @@ impl Planner<Policy> {
                     mode: Mode::NoRevaluation,
                     revaluation: RevaluationOptions::default(),
                     q_ascent: Default::default(),
+                    ranker: Default::default(),
                 };
                 (defaults, schedule, b.device.clone())
             }

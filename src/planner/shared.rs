@@ -31,6 +31,7 @@ impl Planner<Bundle> {
             mode: Mode::Diar,
             revaluation: RevaluationOptions::default(),
             q_ascent: m.planner.q_ascent,
+            ranker: m.planner.ranker,
         };
         let normalizer = Normalizer::from_manifest(m);
         let schedule = bundle.schedule.clone();

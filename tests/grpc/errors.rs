@@ -48,6 +48,11 @@ async fn invalid_arguments_name_the_field() {
             "options.revaluation.margin",
         ),
         (pb::EpisodeOptions { extra_steps: Some(100_000), ..Default::default() }, "options.extra_steps"),
+        (pb::EpisodeOptions { ranker: Some("vee".into()), ..Default::default() }, "options.ranker"),
+        (
+            pb::EpisodeOptions { ranker: Some("future_value".into()), mode: Some("ldcq".into()), ..Default::default() },
+            "options.ranker",
+        ),
     ];
     for (o, field) in cases {
         assert_status(c.start_episode(start(o)).await, bad, &format!("{field}: "));

@@ -186,6 +186,7 @@ fn options() -> impl Strategy<Value = pb::EpisodeOptions> {
                     reuse_steps: reuse,
                     q_ascent_steps: None,
                     q_ascent_step: None,
+                    ranker: None,
                 }
             },
         )

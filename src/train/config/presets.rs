@@ -23,6 +23,7 @@ impl TrainConfig {
                 sampler: SamplerConfig::Ddpm { extra_steps: 5, variance: Variance::Beta },
                 guidance_weight: 0.0,
                 q_ascent: Default::default(),
+                ranker: Default::default(),
             },
         }
     }

@@ -8,6 +8,8 @@
         [--sampler ddim:10 --sampler ddpm:5] [--segments 48] [--samples 64]
     python -m diar_sim.checks hold --server HOST:PORT --model NAME --bundle DIR --dataset FILE.hdf5 \
         [--states 32] [--samples 100] [--sampler ddpm:5]
+    python -m diar_sim.checks rank --server HOST:PORT --model NAME --bundle DIR --dataset ANTMAZE.hdf5 \
+        [--states 48] [--samples 32] [--min-goal-distance 4]
 
 * ``skill-replay``: encodes held-out dataset segments with the bundle's encoder (numpy
   re-implementation, :mod:`diar_sim.model_np`), puts the ball at each segment's start state and
@@ -40,6 +42,11 @@
   segments from inside the radius (all of them, and the 16 whose start state is nearest to each
   moving start: the data's spread at one state), which also give the data's rate. A low oracle says the prior rarely proposes staying; a
   high oracle with a low choice says Q cannot tell.
+* ``rank`` (AntMaze): which ranker picks the skill that gets the ant furthest. At dataset
+  states it executes *every* candidate of a served plan for H steps in MuJoCo and scores each
+  ranker (min(Q1, Q2); V of the state decoder's ŝ_{t+H}; V of the real end state; the first
+  prior sample; the oracle) by the path progress toward the goal of the skill it picks, with
+  each score's Spearman correlation with progress (:mod:`diar_sim.checks.rank_antmaze`).
 * ``value-map``: V(x, y, vx = vy = 0) on a grid over the maze, drawn as a heat-map PNG with the
   walls and the evaluation goal; reports whether V rises toward the goal (Spearman of the cells'
   mean V with minus their shortest-path distance to the goal cell). ``--maze antmaze-*`` does the
@@ -56,6 +63,7 @@ from .execute import execute_skill, held_flags
 from .hold import hold_check
 from .loss_curves import loss_curves
 from .maze_paths import cell_distances, cell_of, goal_path_distances
+from .rank_antmaze import rank_check_antmaze
 from .ranks import average_ranks, spearman, spearman_with_ties
 from .sampler import sampler_check
 from .skill_replay import skill_replay
@@ -65,6 +73,6 @@ from .value_map_antmaze import value_map_antmaze
 
 __all__ = [
     "antmaze_skill_replay", "average_ranks", "cell_distances", "cell_of", "execute_skill", "goal_path_distances",
-    "held_flags", "hold_check", "loss_curves", "main", "sampler_check", "skill_replay", "spearman",
+    "held_flags", "hold_check", "loss_curves", "main", "rank_check_antmaze", "sampler_check", "skill_replay", "spearman",
     "spearman_with_ties", "value_map", "value_map_antmaze",
 ]

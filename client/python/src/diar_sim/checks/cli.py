@@ -8,6 +8,7 @@ import sys
 
 from .hold import hold_check
 from .loss_curves import loss_curves
+from .rank_antmaze import rank_check_antmaze
 from .sampler import sampler_check
 from .skill_replay import skill_replay
 from .value_map import value_map
@@ -54,8 +55,20 @@ def main(argv=None) -> int:
     hc.add_argument("--samples", type=int, default=100)
     hc.add_argument("--seed", type=int, default=0)
     hc.add_argument("--sampler", default=None, help="KIND:STEPS (default: the bundle's sampler)")
+    rk = sub.add_parser("rank")
+    rk.add_argument("--server", required=True)
+    rk.add_argument("--model", default="")
+    rk.add_argument("--bundle", required=True)
+    rk.add_argument("--dataset", required=True, help="an AntMaze HDF5 file (its env_id picks the maze)")
+    rk.add_argument("--states", type=int, default=48)
+    rk.add_argument("--samples", type=int, default=32)
+    rk.add_argument("--seed", type=int, default=0)
+    rk.add_argument("--min-goal-distance", type=float, default=4.0, help="metres of path (default 4)")
     a = ap.parse_args(argv)
-    if a.cmd == "hold":
+    if a.cmd == "rank":
+        res = rank_check_antmaze(a.server, a.model, a.bundle, a.dataset, a.states, a.samples, a.seed,
+                                 a.min_goal_distance)
+    elif a.cmd == "hold":
         res = hold_check(a.server, a.model, a.bundle, a.dataset, a.states, a.samples, a.seed, a.sampler)
     elif a.cmd == "sampler":
         res = sampler_check(a.server, a.model, a.bundle, a.dataset, a.sampler or ["ddim:10", "ddpm:5"],
