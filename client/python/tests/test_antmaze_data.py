@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from diar_sim.antmaze.env import AntMazeEnv
-from diar_sim.antmaze.gait import DEFAULT_GAIT, TrotGait, open_arena_trials
+from diar_sim.antmaze.gait import (DEFAULT_GAIT, DEFAULT_MARKOV_GAIT, GAITS, MarkovTrot, TrotGait, controller_name,
+                                   make_gait, open_arena_trials)
 from diar_sim.antmaze.generate import generate_antmaze, relabel
 from diar_sim.antmaze.navigate import Navigator, bfs_next_cell, d4rl_cell
 from diar_sim.antmaze.maps import MAPS
@@ -76,6 +77,43 @@ def test_gait_reaches_a_4m_goal_and_is_deterministic():
     with pytest.raises(ValueError):
         TrotGait(kp=1.0).load_state_dict(g.state_dict())
     assert DEFAULT_GAIT.kp == 60.0 and DEFAULT_GAIT.kd == 3.0
+
+
+def test_the_markov_trot_reads_the_clocks_phase_from_the_body_and_acts_on_the_observation_alone():
+    env = AntMazeEnv(None, seed=0)
+    # On the clocked trot's own walk the body's phase follows the clock, lagging by the PD lag.
+    clock, markov = TrotGait(), MarkovTrot()
+    obs = env.reset(seed=2)[0]
+    diffs = []
+    for t in range(150):
+        if t >= 30:  # past the start-up
+            diffs.append(np.angle(np.exp(1j * (clock.phase(obs) - markov.body_phase(obs)))))
+        obs = env.step(clock.act(obs, (8.0, 3.0)))[0]
+    diffs = np.array(diffs)
+    lag = np.degrees(np.angle(np.mean(np.exp(1j * diffs))))
+    spread = np.degrees(np.abs(np.angle(np.exp(1j * (diffs - np.radians(lag))))))
+    assert 35 <= lag <= 75 and np.median(spread) < 20, (lag, np.median(spread))
+    # Markov: the action is a function of (obs, target); the step counter changes nothing.
+    a, b = MarkovTrot(), MarkovTrot()
+    for _ in range(7):
+        b.act(obs, (1.0, 1.0))
+    np.testing.assert_array_equal(a.act(obs, (1.0, 1.0)), b.act(obs, (1.0, 1.0)))
+    assert not np.array_equal(a.act(obs, (1.0, 1.0)), a.act(obs, (-5.0, 1.0)))
+    # It walks: the bar's trials in short, and seeded.
+    r = open_arena_trials(4, budget=300, seed=5, action_noise=0.2, gait=MarkovTrot())
+    assert all(x["success"] and not x["flipped"] for x in r), r
+    assert r == open_arena_trials(4, budget=300, seed=5, action_noise=0.2, gait=MarkovTrot())
+    # Settings, names and the factory.
+    assert isinstance(make_gait(GAITS["markov"]), MarkovTrot) and type(make_gait(GAITS["clock"])) is TrotGait
+    assert controller_name(DEFAULT_GAIT).startswith("diar_sim.antmaze.gait.TrotGait {")
+    assert controller_name(DEFAULT_MARKOV_GAIT).startswith("diar_sim.antmaze.gait.MarkovTrot {")
+    assert '"lead_deg": 55.0' in controller_name(DEFAULT_MARKOV_GAIT)
+    with pytest.raises(TypeError):
+        MarkovTrot(DEFAULT_GAIT)
+    m = MarkovTrot(lead_deg=40.0)
+    assert m.params.lead_deg == 40.0 and isinstance(m.params, type(DEFAULT_MARKOV_GAIT))
+    with pytest.raises(ValueError):
+        MarkovTrot().load_state_dict(m.state_dict())
 
 
 # ---- the planner ---------------------------------------------------------------------------
@@ -254,3 +292,25 @@ def test_plot_dataset(umaze, tmp_path):
     assert episode_bounds(np.array([0, 0, 1, 0, 1, 0], bool)) == [(0, 3), (3, 5), (5, 6)]
     png = plot_dataset(umaze, tmp_path / "fig.png", episodes=5)
     assert png.stat().st_size > 1000
+
+
+def test_markov_gait_data_name_their_controller_and_resume(umaze, tmp_path):
+    """``--gait markov``: the attrs name the Markov trot and its settings, the data differ from the
+    clocked trot's, a resumed run writes the same bytes, and a finished clocked file is not taken
+    for a Markov one."""
+    from diar_sim.antmaze.gait import DEFAULT_MARKOV_GAIT, controller_name
+
+    kw = dict(env="antmaze-umaze", num_samples=600, seed=0, chunk_size=300, progress=False)
+    out = tmp_path / "markov.hdf5"
+    generate_antmaze(out, gait=DEFAULT_MARKOV_GAIT, **kw)
+    data, attrs = load(out)
+    assert attrs["controller"] == controller_name(DEFAULT_MARKOV_GAIT)
+    assert not np.array_equal(data["actions"], load(umaze)[0]["actions"][:600])
+    resumed = tmp_path / "resumed.hdf5"
+    assert not generate_antmaze(resumed, gait=DEFAULT_MARKOV_GAIT, stop_after_chunks=1, **kw)["complete"]
+    assert generate_antmaze(resumed, gait=DEFAULT_MARKOV_GAIT, **kw)["resumed_from"] == 300
+    assert sha(resumed) == sha(out)
+    clocked = tmp_path / "clock.hdf5"
+    generate_antmaze(clocked, **kw)
+    with pytest.raises(FileExistsError):
+        generate_antmaze(clocked, gait=DEFAULT_MARKOV_GAIT, **kw)

@@ -34,6 +34,7 @@ def _generate(args) -> int:
 
 
 def _generate_antmaze(args) -> int:
+    from .antmaze.gait import GAITS
     from .antmaze.generate import ACTION_NOISE, generate_antmaze
 
     res = generate_antmaze(
@@ -43,6 +44,7 @@ def _generate_antmaze(args) -> int:
         seed=args.seed,
         noise=ACTION_NOISE if args.noise is None else args.noise,
         chunk_size=args.chunk_size,
+        gait=GAITS[args.gait],
         progress=not args.no_progress,
         force=args.force,
         stop_after_chunks=args.stop_after_chunks,
@@ -115,6 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="action noise std (D4RL --noisy: maze2d 0.5, antmaze 0.2)")
     g.add_argument("--chunk-size", type=int, default=100_000,
                    help="steps per resumable chunk (part of the run's identity: keep it when resuming)")
+    g.add_argument("--gait", choices=["clock", "markov"], default="clock",
+                   help="antmaze only: the data's controller, the clocked trot or the Markov trot (phase read from "
+                        "the body; see diar_sim.antmaze.gait.MarkovTrot)")
     g.add_argument("--force", action="store_true", help="discard any partial or finished output and start over")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.add_argument("--stop-after-chunks", type=int, default=None, help=argparse.SUPPRESS)

@@ -1,4 +1,6 @@
-"""A scripted goal-reaching controller for D4RL's ant: an omnidirectional trot.
+"""A scripted goal-reaching controller for D4RL's ant: an omnidirectional trot, clocked
+(:class:`TrotGait`) or with its phase read from the body (:class:`MarkovTrot`, whose action is a
+function of the observation and the target alone; ``diar-sim generate --gait markov``).
 
 This is the data tool of issue #21 that stands in for D4RL's learned (rlkit) goal-reaching ant
 policy, whose weights are not public (fact sheet ``antmaze_kitchen.md`` §1.8). It needs no
@@ -105,7 +107,7 @@ class TrotGait:
     def __init__(self, params: GaitParams | None = None, **overrides):
         p = params or DEFAULT_GAIT
         if overrides:
-            p = GaitParams(**{**asdict(p), **overrides})
+            p = type(p)(**{**asdict(p), **overrides})
         self.params = p
         self._w = 2 * np.pi * p.freq * DT
         self.t = 0
@@ -117,9 +119,13 @@ class TrotGait:
         return {"t": self.t, "params": asdict(self.params)}
 
     def load_state_dict(self, st: dict) -> None:
-        if GaitParams(**st["params"]) != self.params:
+        if type(self.params)(**st["params"]) != self.params:
             raise ValueError(f"gait state of other settings: {st['params']} vs {asdict(self.params)}")
         self.t = int(st["t"])
+
+    def phase(self, obs: np.ndarray) -> float:
+        """The gait phase (rad) this step commands: the clock's ``2 pi f t dt``."""
+        return self._w * self.t
 
     def act(self, obs: np.ndarray, target) -> np.ndarray:
         p = self.params
@@ -129,13 +135,96 @@ class TrotGait:
         c, s = np.cos(th), np.sin(th)
         u = np.array([c * d0 + s * d1, -s * d0 + c * d1])
         u /= np.sqrt(u[0] * u[0] + u[1] * u[1]) + 1e-9
-        ph = self._w * self.t + np.pi * _PAIR
+        ph = self.phase(obs) + np.pi * _PAIR
         self.t += 1
         ref = np.empty(8)
         ref[0::2] = p.amp * (_TAN @ u) * np.cos(ph)
         ref[1::2] = _ANKLE_SIGN * (p.m_stance - (p.m_stance - p.m_swing) * np.maximum(0.0, -np.sin(ph)))
         tau = p.kp * (ref - obs[7:15]) - p.kd * obs[21:29]
         return np.clip(tau[ACT_IDX] / CTRL_LIMIT, -1.0, 1.0)
+
+
+@dataclass(frozen=True)
+class MarkovGaitParams(GaitParams):
+    """:class:`MarkovTrot` settings: the trot's, plus the phase lead (degrees) commanded ahead of
+    the phase read from the body, and the rate (Hz) that scales the ankles' lift velocity into
+    the phase's cosine. ``freq`` is unused (the body sets the cadence)."""
+
+    m_swing: float = 0.6
+    lead_deg: float = 55.0
+    phase_rate: float = 1.3
+
+
+#: The Markov trot's setting (see :class:`MarkovTrot`).
+DEFAULT_MARKOV_GAIT = MarkovGaitParams()
+
+
+class MarkovTrot(TrotGait):
+    """The trot with the clock replaced by a phase read from the body: a **Markov** controller,
+    ``act(obs, target)`` a function of its arguments only (the step counter is kept for
+    :meth:`state_dict` but steers nothing).
+
+    Why: the clock is not in the observation, so a policy that imitates :class:`TrotGait`'s data
+    must infer the phase from the joints. Where its own states leave the data's narrow limit cycle
+    the inference fails and the ant steps in place; the clocked controller itself, put in those
+    states with a clock that does not match the body, stalls the same way (docs/results_antmaze.md).
+    A controller whose action depends on the observation alone, as D4RL's learned policy's does,
+    gives data whose actions any state-conditioned imitator can match everywhere the data go.
+
+    The phase: with ``lift_k = (m_stance - |ankle_k|) / (m_stance - m_swing)`` (0 in stance, 1 at
+    the top of the swing) and ``l_p`` its mean over trot pair p, ``sin phi ~ l_1 - l_0`` (pair 0 is
+    lifted while sin phi < 0) and ``cos phi ~ d(l_1 - l_0)/dt / (2 pi phase_rate)`` from the ankle
+    velocities, so ``phi_body = atan2(.,.)``. On the clocked gait's data this reads the clock's
+    phase to 9 degrees at the median, lagging it by 55 degrees (the joints' PD lag); commanding
+    ``phi_body + lead_deg`` closes the loop into a self-sustained trot whose cadence the body sets.
+    At rest both pairs stand alike, phi_body = 0, and the trot starts from there.
+
+    Open arena (issue #21's bar, 500-step budget, action noise N(0, 0.2^2)), 30 trials per row,
+    seed 0 (lead 55 unless named): lead 35 / 45 / 50 / 65 / 75 / 90: 0.31 / 0.43 / 0.45 / 0.33 /
+    0.17 (13/30) / 0 (0/30) m/s; phase_rate 1.0 / 1.3 / 1.6 / 2.0: 0.47 / 0.49 / 0.51 / 0.52;
+    with m_swing 0.6 (a higher swing): phase_rate 1.3 0.53, 1.6 0.53; kp 80 kd 4 0.42; amp 0.45
+    0.50; all 30/30 without flips except where named.
+    """
+
+    def __init__(self, params: MarkovGaitParams | None = None, **overrides):
+        p = params or DEFAULT_MARKOV_GAIT
+        if not isinstance(p, MarkovGaitParams):
+            raise TypeError(f"MarkovTrot takes MarkovGaitParams, got {type(p).__name__}")
+        super().__init__(p, **overrides)
+        self._lead = np.radians(self.params.lead_deg)
+
+    def body_phase(self, obs: np.ndarray) -> float:
+        """The trot phase (rad) the joints are at (class doc)."""
+        p = self.params
+        ankle = obs[8:16:2]
+        span = p.m_stance - p.m_swing
+        lift = (p.m_stance - np.abs(ankle)) / span
+        dlift = -obs[22:30:2] * np.sign(ankle) / span
+        s = lift[_PAIR == 1].mean() - lift[_PAIR == 0].mean()
+        c = (dlift[_PAIR == 1].mean() - dlift[_PAIR == 0].mean()) / (2 * np.pi * p.phase_rate)
+        return float(np.arctan2(s, c))
+
+    def phase(self, obs: np.ndarray) -> float:
+        return self.body_phase(obs) + self._lead
+
+
+def make_gait(params: GaitParams) -> TrotGait:
+    """The controller of a setting: :class:`MarkovTrot` for :class:`MarkovGaitParams`, else the
+    clocked :class:`TrotGait`."""
+    return MarkovTrot(params) if isinstance(params, MarkovGaitParams) else TrotGait(params)
+
+
+def controller_name(params: GaitParams) -> str:
+    """How a data file names its controller: class path and settings, e.g.
+    ``diar_sim.antmaze.gait.TrotGait {"freq": 1.0, ...}``."""
+    import json
+
+    cls = "MarkovTrot" if isinstance(params, MarkovGaitParams) else "TrotGait"
+    return f"diar_sim.antmaze.gait.{cls} " + json.dumps(asdict(params))
+
+
+#: ``--gait`` names of the settings.
+GAITS: dict[str, GaitParams] = {"clock": DEFAULT_GAIT, "markov": DEFAULT_MARKOV_GAIT}
 
 
 def noisy_action(a: np.ndarray, rng: np.random.Generator, sigma: float) -> np.ndarray:

@@ -21,7 +21,9 @@ Recipe (fact sheet ``antmaze_kitchen.md`` §1.7, D4RL ``locomotion/generate_data
   of the grid, the path starts at its first free neighbour); the waypoint is the **exact goal**
   when that next cell is the goal's cell (this includes being in it), otherwise the next cell's
   centre + U(0, 1) per axis, re-drawn every step.
-* Low-level control: :class:`diar_sim.antmaze.gait.TrotGait` steered at the waypoint, then D4RL's
+* Low-level control: :class:`diar_sim.antmaze.gait.TrotGait` (``gait="clock"``, the clocked
+  trot) or :class:`~diar_sim.antmaze.gait.MarkovTrot` (``"markov"``: the phase read from the
+  body, so the action is a function of the observation and waypoint) steered at the waypoint, then D4RL's
   action noise ``a + N(0, 0.2^2)``, clipped to [-1, 1]. The noisy action is applied and stored.
 * Episodes: a step counter ``ts`` from 0; the row with ``ts >= 1000`` is the episode's last
   (``timeouts`` True), so complete episodes have **1001 transitions**; nothing else ends an
@@ -105,7 +107,7 @@ from .. import __version__
 from ..chunks import chunk_path, finished_attrs, open_parts, run_chunks
 from .ant_xml import CTRL_LIMIT, FRAME_SKIP
 from .env import GOAL_RADIUS, RESET_POS_NOISE, RESET_VEL_STD, AntMazeEnv, sample_goal
-from .gait import DEFAULT_GAIT, GaitParams, TrotGait, noisy_action
+from .gait import DEFAULT_GAIT, GaitParams, controller_name, make_gait, noisy_action
 from .maps import MAPS
 from .navigate import Navigator
 from .tasks import AntMazeTask, get_task
@@ -139,7 +141,7 @@ class _Generator:
         self.env = AntMazeEnv(self.maze, seed=0)  # model/data only; every draw is self.rng's
         self.model, self.data = self.env.model, self.env.data
         self.rng = np.random.default_rng([seed, _salt(task)])
-        self.gait = TrotGait(gait)
+        self.gait = make_gait(gait)
         self.nav = Navigator(self.maze)
         self.starts = self.maze.start_cells
         self.t = 0
@@ -287,7 +289,7 @@ def _attrs(task, num_samples, seed, noise, gait: GaitParams, stats: dict, goal) 
         "simulator": f"diar_sim.antmaze (D4RL ant port), mujoco {mujoco.__version__}, gymnasium {gymnasium.__version__}",
         "frame": "D4RL's AntMaze frame: cell (i, j) centred at (4 (j - 1), 4 (i - 1)) m, +x along columns, "
                  "+y along rows, origin at the start cell (1, 1)",
-        "controller": "diar_sim.antmaze.gait.TrotGait " + json.dumps(asdict(gait)),
+        "controller": controller_name(gait),
         "planner": "D4RL create_navigation_policy: floored _xy_to_rowcol cells, BFS next cell, waypoint = its "
                    "centre + U(0, 1) per axis per step, exact goal when the next cell is the goal's",
         "eval_goal": np.asarray(goal, dtype=np.float64),
@@ -378,7 +380,7 @@ def generate_antmaze(
         return (attrs.get("env_id") == task.d4rl_env_id and int(attrs.get("num_samples", -1)) == num_samples
                 and int(attrs.get("seed", -1)) == seed
                 and float(attrs.get("action_noise_std", -1)) == noise
-                and attrs.get("controller") == "diar_sim.antmaze.gait.TrotGait " + json.dumps(asdict(gait))
+                and attrs.get("controller") == controller_name(gait)
                 and attrs.get("generator_version") == __version__)
 
     done = finished_attrs(out, parts, force, same)

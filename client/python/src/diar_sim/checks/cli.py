@@ -64,10 +64,16 @@ def main(argv=None) -> int:
     rk.add_argument("--samples", type=int, default=32)
     rk.add_argument("--seed", type=int, default=0)
     rk.add_argument("--min-goal-distance", type=float, default=4.0, help="metres of path (default 4)")
+    rk.add_argument("--max-goal-distance", type=float, default=float("inf"), help="metres of path (default no limit)")
+    rk.add_argument("--from-reset", action="store_true",
+                    help="start from the evaluation env's resets (the ant at rest at D4RL's start) instead of dataset states")
+    rk.add_argument("--warmup-plans", type=int, default=0,
+                    help="with --from-reset: first walk this many one-sample skills (the agent's own states)")
     a = ap.parse_args(argv)
     if a.cmd == "rank":
         res = rank_check_antmaze(a.server, a.model, a.bundle, a.dataset, a.states, a.samples, a.seed,
-                                 a.min_goal_distance)
+                                 a.min_goal_distance, a.max_goal_distance, a.from_reset,
+                                 a.warmup_plans)
     elif a.cmd == "hold":
         res = hold_check(a.server, a.model, a.bundle, a.dataset, a.states, a.samples, a.seed, a.sampler)
     elif a.cmd == "sampler":

@@ -1,7 +1,8 @@
 """``rank``: which ranker picks the skill that gets the ant furthest, measured in MuJoCo.
 
 For ``states`` dataset states (drawn uniformly, seeded, from windows that do not span an
-episode's end and start more than ``min_goal_distance`` m of path from the goal) it asks the
+episode's end and start between ``min_goal_distance`` and ``max_goal_distance`` m of path from
+the goal; a band far from the goal picks the rarely visited states near the evaluation start) it asks the
 server for a plan with every candidate latent (``Plan``, mode ``no_revaluation``, ``samples``
 candidates, with their min(Q1, Q2)), sets the exact dataset state in MuJoCo
 (``set_state(obs[:15], obs[15:])``) and executes *every* candidate's skill π(a | s, z) (mean,
@@ -54,9 +55,33 @@ def fine_path_distances(amap, goal_xy) -> tuple[np.ndarray, callable]:
     return d, lambda xy: d[index(xy)]
 
 
+def _walk_first_samples(server, model, b: Bundle, env, starts, plans: int, seed: int) -> np.ndarray:
+    """The states (S, 29) reached from each start after ``plans`` skills of one served prior sample
+    each, executed closed-loop for H steps (seeded per start and plan)."""
+    from ..client import DiarClient
+    from .skill_replay_antmaze import antmaze_rollout
+
+    out = []
+    with DiarClient(server) as c:
+        c.wait_for_serving(timeout=120)
+        for i, s in enumerate(starts):
+            s = np.asarray(s, dtype=np.float64)
+            for k in range(plans):
+                r = c.plan(s, model=model, num_samples=1, seed=(seed * 100_003 + i) * 1_009 + k,
+                           options={"mode": "no_revaluation"}, timeout=600)
+                s = antmaze_rollout(b, env, s[None])(0, latent=np.asarray(r.best.latent, dtype=np.float64))
+            out.append(s)
+    return np.array(out)
+
+
 def rank_check_antmaze(server: str, model: str, bundle_dir: str, dataset: str, states: int = 48,
-                       samples: int = 32, seed: int = 0, min_goal_distance: float = 4.0) -> dict:
-    """See the module doc. ``dataset``: an AntMaze HDF5 file (its ``env_id`` picks the maze)."""
+                       samples: int = 32, seed: int = 0, min_goal_distance: float = 4.0,
+                       max_goal_distance: float = np.inf, from_reset: bool = False, warmup_plans: int = 0) -> dict:
+    """See the module doc. ``dataset``: an AntMaze HDF5 file (its ``env_id`` picks the maze).
+    ``from_reset``: start from the evaluation env's resets (D4RL's start: the ant at rest at the
+    origin with reset noise, one seeded reset per state) instead of dataset states, and then, with
+    ``warmup_plans`` K, from where K skills of one prior sample each (the n = 1 planner without
+    revaluation, closed loop) took the ant: the states the agent itself visits."""
     from ..antmaze.env import AntMazeEnv, torso_upright
     from ..antmaze.maps import MAPS
     from ..antmaze.tasks import get_task
@@ -71,13 +96,23 @@ def rank_check_antmaze(server: str, model: str, bundle_dir: str, dataset: str, s
     eval_map = antmaze_map(maze)
     _, _, goal = goal_region(eval_map)
     _, dist = fine_path_distances(eval_map, goal)
-    rng = np.random.default_rng(seed)
-    pool = window_starts(len(obs), h, 20 * states, rng, resets)
-    pool = pool[np.isfinite(dist(obs[pool, :2])) & (dist(obs[pool, :2]) > min_goal_distance)]
-    if len(pool) < states:
-        raise SystemExit(f"{dataset}: only {len(pool)} usable start states")
-    starts = pool[:states]
     env = AntMazeEnv(MAPS[task.generation_map], seed=seed)
+    data_progress = None
+    if from_reset:
+        reset_env = AntMazeEnv(eval_map, seed=seed)
+        obs = np.array([reset_env.reset(seed=seed * 100_003 + i)[0] for i in range(states)])
+        starts = np.arange(states)
+        if warmup_plans:
+            obs = _walk_first_samples(server, model, b, env, obs, warmup_plans, seed)
+    else:
+        rng = np.random.default_rng(seed)
+        pool = window_starts(len(obs), h, 400 * states, rng, resets)
+        d0 = dist(obs[pool, :2])
+        pool = pool[np.isfinite(d0) & (d0 > min_goal_distance) & (d0 <= max_goal_distance)]
+        if len(pool) < states:
+            raise SystemExit(f"{dataset}: only {len(pool)} usable start states")
+        starts = pool[:states]
+        data_progress = float(np.mean(dist(obs[starts, :2]) - dist(obs[starts + h, :2])))
     rollout = antmaze_rollout(b, env, obs)
 
     names = ("q", "future_value", "true_end_value", "first_sample", "oracle")
@@ -117,6 +152,10 @@ def rank_check_antmaze(server: str, model: str, bundle_dir: str, dataset: str, s
         "samples_per_state": int(samples),
         "horizon": h,
         "min_goal_distance_m": float(min_goal_distance),
+        "max_goal_distance_m": float(max_goal_distance),
+        "from_reset": bool(from_reset),
+        "warmup_plans": int(warmup_plans) if from_reset else 0,
+        "data_progress_m": data_progress,
         "progress_m_of_choice": {k: float(np.nanmean(v)) for k, v in chosen.items()},
         "progress_m_all_candidates": float(np.mean(mean_progress)),
         "spearman_with_progress": {k: (float(np.mean(v)) if v else None) for k, v in corr.items()},
