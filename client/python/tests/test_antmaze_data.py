@@ -295,22 +295,21 @@ def test_plot_dataset(umaze, tmp_path):
 
 
 def test_markov_gait_data_name_their_controller_and_resume(umaze, tmp_path):
-    """``--gait markov``: the attrs name the Markov trot and its settings, the data differ from the
-    clocked trot's, a resumed run writes the same bytes, and a finished clocked file is not taken
-    for a Markov one."""
+    """The Markov trot is the default; the attrs name the controller and its settings, the clocked
+    trot (``gait=DEFAULT_GAIT``, ``--gait clock``) gives other data, a resumed Markov run writes the
+    same bytes, and a finished clocked file is not taken for a Markov one."""
     from diar_sim.antmaze.gait import DEFAULT_MARKOV_GAIT, controller_name
 
+    assert load(umaze)[1]["controller"] == controller_name(DEFAULT_MARKOV_GAIT)
     kw = dict(env="antmaze-umaze", num_samples=600, seed=0, chunk_size=300, progress=False)
-    out = tmp_path / "markov.hdf5"
-    generate_antmaze(out, gait=DEFAULT_MARKOV_GAIT, **kw)
-    data, attrs = load(out)
-    assert attrs["controller"] == controller_name(DEFAULT_MARKOV_GAIT)
+    clocked = tmp_path / "clock.hdf5"
+    generate_antmaze(clocked, gait=DEFAULT_GAIT, **kw)
+    data, attrs = load(clocked)
+    assert attrs["controller"] == controller_name(DEFAULT_GAIT)
     assert not np.array_equal(data["actions"], load(umaze)[0]["actions"][:600])
     resumed = tmp_path / "resumed.hdf5"
-    assert not generate_antmaze(resumed, gait=DEFAULT_MARKOV_GAIT, stop_after_chunks=1, **kw)["complete"]
-    assert generate_antmaze(resumed, gait=DEFAULT_MARKOV_GAIT, **kw)["resumed_from"] == 300
-    assert sha(resumed) == sha(out)
-    clocked = tmp_path / "clock.hdf5"
-    generate_antmaze(clocked, **kw)
+    assert not generate_antmaze(resumed, stop_after_chunks=1, **kw)["complete"]
+    assert generate_antmaze(resumed, **kw)["resumed_from"] == 300
+    np.testing.assert_array_equal(load(resumed)[0]["actions"], load(umaze)[0]["actions"][:600])
     with pytest.raises(FileExistsError):
-        generate_antmaze(clocked, gait=DEFAULT_MARKOV_GAIT, **kw)
+        generate_antmaze(clocked, **kw)

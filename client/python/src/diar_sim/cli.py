@@ -117,9 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="action noise std (D4RL --noisy: maze2d 0.5, antmaze 0.2)")
     g.add_argument("--chunk-size", type=int, default=100_000,
                    help="steps per resumable chunk (part of the run's identity: keep it when resuming)")
-    g.add_argument("--gait", choices=["clock", "markov"], default="clock",
-                   help="antmaze only: the data's controller, the clocked trot or the Markov trot (phase read from "
-                        "the body; see diar_sim.antmaze.gait.MarkovTrot)")
+    g.add_argument("--gait", choices=["markov", "clock"], default="markov",
+                   help="antmaze only: the data's controller, the Markov trot (default: the phase read from the "
+                        "body, see diar_sim.antmaze.gait.MarkovTrot) or the clocked trot of the first datasets")
     g.add_argument("--force", action="store_true", help="discard any partial or finished output and start over")
     g.add_argument("--no-progress", action="store_true", help="no progress bar")
     g.add_argument("--stop-after-chunks", type=int, default=None, help=argparse.SUPPRESS)

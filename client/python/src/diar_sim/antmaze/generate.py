@@ -21,9 +21,10 @@ Recipe (fact sheet ``antmaze_kitchen.md`` §1.7, D4RL ``locomotion/generate_data
   of the grid, the path starts at its first free neighbour); the waypoint is the **exact goal**
   when that next cell is the goal's cell (this includes being in it), otherwise the next cell's
   centre + U(0, 1) per axis, re-drawn every step.
-* Low-level control: :class:`diar_sim.antmaze.gait.TrotGait` (``gait="clock"``, the clocked
-  trot) or :class:`~diar_sim.antmaze.gait.MarkovTrot` (``"markov"``: the phase read from the
-  body, so the action is a function of the observation and waypoint) steered at the waypoint, then D4RL's
+* Low-level control: :class:`~diar_sim.antmaze.gait.MarkovTrot` (the default, ``--gait markov``:
+  the trot's phase read from the body, so the action is a function of the observation and the
+  waypoint, as D4RL's learned policy's is) or the clocked :class:`diar_sim.antmaze.gait.TrotGait`
+  (``--gait clock``, the data of the first AntMaze results) steered at the waypoint, then D4RL's
   action noise ``a + N(0, 0.2^2)``, clipped to [-1, 1]. The noisy action is applied and stored.
 * Episodes: a step counter ``ts`` from 0; the row with ``ts >= 1000`` is the episode's last
   (``timeouts`` True), so complete episodes have **1001 transitions**; nothing else ends an
@@ -107,7 +108,7 @@ from .. import __version__
 from ..chunks import chunk_path, finished_attrs, open_parts, run_chunks
 from .ant_xml import CTRL_LIMIT, FRAME_SKIP
 from .env import GOAL_RADIUS, RESET_POS_NOISE, RESET_VEL_STD, AntMazeEnv, sample_goal
-from .gait import DEFAULT_GAIT, GaitParams, controller_name, make_gait, noisy_action
+from .gait import DEFAULT_MARKOV_GAIT, GaitParams, controller_name, make_gait, noisy_action
 from .maps import MAPS
 from .navigate import Navigator
 from .tasks import AntMazeTask, get_task
@@ -359,7 +360,7 @@ def generate_antmaze(
     seed: int = 0,
     noise: float = ACTION_NOISE,
     chunk_size: int = DEFAULT_CHUNK,
-    gait: GaitParams = DEFAULT_GAIT,
+    gait: GaitParams = DEFAULT_MARKOV_GAIT,
     progress: bool = True,
     force: bool = False,
     stop_after_chunks: int | None = None,
