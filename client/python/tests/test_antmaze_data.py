@@ -313,3 +313,18 @@ def test_markov_gait_data_name_their_controller_and_resume(umaze, tmp_path):
     np.testing.assert_array_equal(load(resumed)[0]["actions"], load(umaze)[0]["actions"][:600])
     with pytest.raises(FileExistsError):
         generate_antmaze(clocked, **kw)
+
+
+def test_the_data_controllers_reference_score_in_the_eval_env():
+    from diar_sim.antmaze.reference import antmaze_reference_score
+
+    r = antmaze_reference_score("antmaze-umaze-diverse", episodes=2, seed=0)
+    assert r["env_id"] == "antmaze-umaze-diverse-v2" and r["controller"] == "markov"
+    assert r["max_episode_steps"] == 700 and r["normalized_score"] == 100.0  # the trot gets there, both times
+    assert 200 <= r["steps_to_goal_p50"] <= 700 and r["flipped_fraction"] == 0.0
+    again = antmaze_reference_score("antmaze-umaze-diverse", episodes=2, seed=0)
+    assert {k: v for k, v in again.items() if k != "steps_per_s"} == {k: v for k, v in r.items() if k != "steps_per_s"}
+    out = subprocess.run([sys.executable, "-m", "diar_sim.cli", "reference-score", "--env", "antmaze-umaze-diverse",
+                          "--episodes", "2", "--json"], capture_output=True, text=True, check=True)
+    got = json.loads(out.stdout)
+    assert got["normalized_score"] == r["normalized_score"] and got["steps_to_goal_p50"] == r["steps_to_goal_p50"]

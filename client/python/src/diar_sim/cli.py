@@ -63,6 +63,19 @@ def _plot_dataset(args) -> int:
 
 
 def _reference_score(args) -> int:
+    if args.env:
+        from .antmaze.reference import antmaze_reference_score
+
+        r = antmaze_reference_score(args.env, episodes=args.episodes, seed=args.seed, gait=args.gait,
+                                    noise=0.2 if args.noise is None else args.noise)
+        if args.json:
+            print(json.dumps(r))
+        else:
+            print(f"{r['env_id']} data controller ({r['controller']} trot, action noise {r['action_noise_std']}): "
+                  f"{r['episodes']} episodes, seed {r['seed']}: normalized score {r['normalized_score']:.1f}, "
+                  f"steps to goal p50 {r['steps_to_goal_p50']} p90 {r['steps_to_goal_p90']} of "
+                  f"{r['max_episode_steps']}, flipped {r['flipped_fraction']:.2f}; {r['steps_per_s']:.0f} steps/s")
+        return 0
     from .envs import reference_score
 
     r = reference_score(args.maze, episodes=args.episodes, seed=args.seed, policy=args.policy, replan=args.replan)
@@ -125,8 +138,14 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--stop-after-chunks", type=int, default=None, help=argparse.SUPPRESS)
     g.set_defaults(func=_generate)
 
-    r = sub.add_parser("reference-score", help="score D4RL's reference controller in the evaluation env")
-    r.add_argument("--maze", choices=sorted(MAZES), required=True)
+    r = sub.add_parser("reference-score", help="score D4RL's reference controller (maze2d) or the data's "
+                                              "controller (antmaze) in the evaluation env")
+    rw = r.add_mutually_exclusive_group(required=True)
+    rw.add_argument("--maze", choices=sorted(MAZES))
+    rw.add_argument("--env", choices=_ANTMAZE_CHOICES, metavar="ANTMAZE_ID",
+                    help="an antmaze task: its data's trot and D4RL's waypoint planner (diar_sim.antmaze.reference)")
+    r.add_argument("--gait", choices=["markov", "clock"], default="markov", help="antmaze only: the trot")
+    r.add_argument("--noise", type=float, default=None, help="antmaze only: action noise std (default 0.2)")
     r.add_argument("--episodes", type=int, default=100)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--policy", choices=["controller", "random"], default="controller")
