@@ -39,3 +39,15 @@ pub fn assert_close(what: &str, got: &[f32], want: &[f64], atol: f64, rtol: f64)
         assert!(err <= atol + rtol * w.abs(), "{what}[{i}]: got {g}, want {w} (err {err:e})");
     }
 }
+
+/// Test doubles' latents: `n` standard-normal draws of width `latent` per state, each state's
+/// from its own noise stream. (k, n, latent) with k = `noise.len()`.
+pub fn normal_latents(n: usize, latent: usize, noise: &mut [diar::diffusion::SeededNoise]) -> diar::Result<Tensor> {
+    use diar::diffusion::NoiseSource;
+    let k = noise.len();
+    let mut v = vec![0f32; k * n * latent];
+    for (i, ns) in noise.iter_mut().enumerate() {
+        ns.fill_standard_normal(&mut v[i * n * latent..(i + 1) * n * latent]);
+    }
+    Ok(Tensor::from_vec(v, (k, n, latent), &Device::Cpu)?)
+}

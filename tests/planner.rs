@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use candle_core::{Device, Tensor};
 use diar::bundle::random::{RandomBundleSpec, write_random_bundle};
 use diar::bundle::{Bundle, Manifest, Normalization};
-use diar::diffusion::{NoiseSource, SamplerConfig, Schedule, ScheduleConfig, SeededNoise};
+use diar::diffusion::{SamplerConfig, Schedule, ScheduleConfig, SeededNoise};
 use diar::planner::{Decision, EpisodeOptions, Mode, Normalizer, Planner, PolicyNetworks, ReplanReason, RevaluationOptions};
 
 const H: usize = 5;
@@ -41,13 +41,8 @@ impl PolicyNetworks for Toy {
         H
     }
     fn sample_latents(&self, states: &Tensor, n: usize, _s: &SamplerConfig, _g: f64, noise: &mut [SeededNoise]) -> diar::Result<Tensor> {
-        let k = states.dim(0)?;
-        self.draws.fetch_add(k, Ordering::SeqCst);
-        let mut v = vec![0f32; k * n * 2];
-        for (i, ns) in noise.iter_mut().enumerate() {
-            ns.fill_standard_normal(&mut v[i * n * 2..(i + 1) * n * 2]);
-        }
-        Ok(Tensor::from_vec(v, (k, n, 2), &Device::Cpu)?)
+        self.draws.fetch_add(states.dim(0)?, Ordering::SeqCst);
+        crate::common::normal_latents(n, 2, noise)
     }
     fn min_q(&self, _states: &Tensor, latents: &Tensor) -> diar::Result<Tensor> {
         Ok(latents.narrow(2, 0, 1)?.squeeze(2)?)

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use candle_core::{Device, Tensor};
 use diar::bundle::random::{RandomBundleSpec, write_random_bundle};
 use diar::bundle::{Manifest, Normalization};
-use diar::diffusion::{NoiseSource, SamplerConfig, Schedule, ScheduleConfig, SeededNoise};
+use diar::diffusion::{SamplerConfig, Schedule, ScheduleConfig, SeededNoise};
 use diar::planner::{EpisodeOptions, Mode, Normalizer, Planner, Policy, PolicyNetworks, Ranker, RevaluationOptions};
 
 /// 2-d states and latents where Q and V of the predicted end state disagree: Q(s, z) = z₀,
@@ -27,13 +27,8 @@ impl PolicyNetworks for Disagree {
     fn horizon(&self) -> usize {
         4
     }
-    fn sample_latents(&self, states: &Tensor, n: usize, _s: &SamplerConfig, _g: f64, noise: &mut [SeededNoise]) -> diar::Result<Tensor> {
-        let k = states.dim(0)?;
-        let mut v = vec![0f32; k * n * 2];
-        for (i, ns) in noise.iter_mut().enumerate() {
-            ns.fill_standard_normal(&mut v[i * n * 2..(i + 1) * n * 2]);
-        }
-        Ok(Tensor::from_vec(v, (k, n, 2), &Device::Cpu)?)
+    fn sample_latents(&self, _states: &Tensor, n: usize, _s: &SamplerConfig, _g: f64, noise: &mut [SeededNoise]) -> diar::Result<Tensor> {
+        crate::common::normal_latents(n, 2, noise)
     }
     fn min_q(&self, _states: &Tensor, latents: &Tensor) -> diar::Result<Tensor> {
         Ok(latents.narrow(2, 0, 1)?.squeeze(2)?)

@@ -45,7 +45,7 @@ def server():
 
 def test_path_distances_follow_the_u():
     umaze = get_map("umaze")
-    d, dist = fine_path_distances(umaze, np.array([0.0, 8.0]))
+    dist = fine_path_distances(umaze, np.array([0.0, 8.0]))
     assert dist(np.array([0.0, 8.0])) == 0.0
     # Start (0, 0) to goal (0, 8) around the wall: ~8 + 8 + 8 m of path, though 8 m as the crow flies.
     assert 20.0 <= dist(np.array([0.0, 0.0])) <= 26.0

@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 
+from .antmaze.gait import GAITS as _GAITS
 from .antmaze.tasks import TASKS as _ANTMAZE_TASKS
 from .mazes import MAZES
 
@@ -34,7 +35,6 @@ def _generate(args) -> int:
 
 
 def _generate_antmaze(args) -> int:
-    from .antmaze.gait import GAITS
     from .antmaze.generate import ACTION_NOISE, generate_antmaze
 
     res = generate_antmaze(
@@ -44,7 +44,7 @@ def _generate_antmaze(args) -> int:
         seed=args.seed,
         noise=ACTION_NOISE if args.noise is None else args.noise,
         chunk_size=args.chunk_size,
-        gait=GAITS[args.gait],
+        gait=_GAITS[args.gait],
         progress=not args.no_progress,
         force=args.force,
         stop_after_chunks=args.stop_after_chunks,
@@ -66,8 +66,8 @@ def _reference_score(args) -> int:
     if args.env:
         from .antmaze.reference import antmaze_reference_score
 
-        r = antmaze_reference_score(args.env, episodes=args.episodes, seed=args.seed, gait=args.gait,
-                                    noise=0.2 if args.noise is None else args.noise)
+        kw = {} if args.noise is None else {"noise": args.noise}
+        r = antmaze_reference_score(args.env, episodes=args.episodes, seed=args.seed, gait=args.gait, **kw)
         if args.json:
             print(json.dumps(r))
         else:
@@ -130,7 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="action noise std (D4RL --noisy: maze2d 0.5, antmaze 0.2)")
     g.add_argument("--chunk-size", type=int, default=100_000,
                    help="steps per resumable chunk (part of the run's identity: keep it when resuming)")
-    g.add_argument("--gait", choices=["markov", "clock"], default="markov",
+    g.add_argument("--gait", choices=list(_GAITS), default="markov",
                    help="antmaze only: the data's controller, the Markov trot (default: the phase read from the "
                         "body, see diar_sim.antmaze.gait.MarkovTrot) or the clocked trot of the first datasets")
     g.add_argument("--force", action="store_true", help="discard any partial or finished output and start over")
@@ -144,7 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
     rw.add_argument("--maze", choices=sorted(MAZES))
     rw.add_argument("--env", choices=_ANTMAZE_CHOICES, metavar="ANTMAZE_ID",
                     help="an antmaze task: its data's trot and D4RL's waypoint planner (diar_sim.antmaze.reference)")
-    r.add_argument("--gait", choices=["markov", "clock"], default="markov", help="antmaze only: the trot")
+    r.add_argument("--gait", choices=list(_GAITS), default="markov", help="antmaze only: the trot")
     r.add_argument("--noise", type=float, default=None, help="antmaze only: action noise std (default 0.2)")
     r.add_argument("--episodes", type=int, default=100)
     r.add_argument("--seed", type=int, default=0)

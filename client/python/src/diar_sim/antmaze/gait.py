@@ -208,10 +208,14 @@ class MarkovTrot(TrotGait):
         return self.body_phase(obs) + self._lead
 
 
+def _controller_class(params: GaitParams) -> type[TrotGait]:
+    return MarkovTrot if isinstance(params, MarkovGaitParams) else TrotGait
+
+
 def make_gait(params: GaitParams) -> TrotGait:
     """The controller of a setting: :class:`MarkovTrot` for :class:`MarkovGaitParams`, else the
     clocked :class:`TrotGait`."""
-    return MarkovTrot(params) if isinstance(params, MarkovGaitParams) else TrotGait(params)
+    return _controller_class(params)(params)
 
 
 def controller_name(params: GaitParams) -> str:
@@ -219,8 +223,7 @@ def controller_name(params: GaitParams) -> str:
     ``diar_sim.antmaze.gait.TrotGait {"freq": 1.0, ...}``."""
     import json
 
-    cls = "MarkovTrot" if isinstance(params, MarkovGaitParams) else "TrotGait"
-    return f"diar_sim.antmaze.gait.{cls} " + json.dumps(asdict(params))
+    return f"diar_sim.antmaze.gait.{_controller_class(params).__name__} " + json.dumps(asdict(params))
 
 
 #: ``--gait`` names of the settings.

@@ -17,13 +17,14 @@ import time
 import numpy as np
 
 from .gait import GAITS, make_gait, noisy_action
+from .generate import ACTION_NOISE
 from .maps import get_map
 from .navigate import Navigator
 from .tasks import get_task, make_antmaze_env
 
 
 def antmaze_reference_score(task: str, episodes: int = 100, seed: int = 0, gait: str = "markov",
-                            noise: float = 0.2) -> dict:
+                            noise: float = ACTION_NOISE) -> dict:
     """See the module doc. Returns the score (100 x success rate), steps to the goal (reached
     episodes) and the flipped fraction."""
     t = get_task(task)

@@ -33,9 +33,9 @@ from .segments import read_dataset, window_starts
 PATH_RESOLUTION = 8
 
 
-def fine_path_distances(amap, goal_xy) -> tuple[np.ndarray, callable]:
-    """Shortest-path distances (m) to ``goal_xy`` over the map's free space at
-    ``CELL_SIZE / PATH_RESOLUTION`` resolution, and ``dist(xy)`` looking them up (inf in walls)."""
+def fine_path_distances(amap, goal_xy):
+    """``dist(xy)``: the shortest-path distance (m) from (..., 2) points to ``goal_xy`` over the
+    map's free space at ``CELL_SIZE / PATH_RESOLUTION`` resolution (inf in walls)."""
     from ..antmaze.maps import CELL_SIZE
     from .maze_paths import cell_distances
 
@@ -52,7 +52,7 @@ def fine_path_distances(amap, goal_xy) -> tuple[np.ndarray, callable]:
 
     g = index(goal_xy)
     d = cell_distances(fine, (int(g[0]), int(g[1]))) * step
-    return d, lambda xy: d[index(xy)]
+    return lambda xy: d[index(xy)]
 
 
 def _walk_first_samples(server, model, b: Bundle, env, starts, plans: int, seed: int) -> np.ndarray:
@@ -95,7 +95,7 @@ def rank_check_antmaze(server: str, model: str, bundle_dir: str, dataset: str, s
     task = get_task(maze)
     eval_map = antmaze_map(maze)
     _, _, goal = goal_region(eval_map)
-    _, dist = fine_path_distances(eval_map, goal)
+    dist = fine_path_distances(eval_map, goal)
     env = AntMazeEnv(MAPS[task.generation_map], seed=seed)
     data_progress = None
     if from_reset:
