@@ -76,3 +76,16 @@ def test_antmaze_maze_needs_an_antmaze_bundle(tmp_path):
     maze2d = FIXTURE.parent / "tiny-parity"
     with pytest.raises(ValueError, match="29-dim"):
         value_map(str(maze2d), "antmaze-umaze", str(tmp_path / "v.png"), resolution=2)
+
+
+def test_value_map_of_an_action_level_bundle(tmp_path):
+    """An IQL bundle has V but no skill model: the map draws its V (the shipped umaze IQL bundle's
+    V rises toward the goal), and asking it for a skill says what is missing."""
+    pytest.importorskip("matplotlib")
+    iql = FIXTURE.parents[3] / "models" / "antmaze-umaze-diverse-iql"
+    r = value_map(str(iql), "antmaze-umaze", str(tmp_path / "v.png"), resolution=2)
+    assert r["cells"] == 7 and r["spearman_v_vs_negative_path_distance"] > 0.5
+    b = Bundle(iql)
+    assert b.is_action and b.horizon is None
+    with pytest.raises(ValueError, match="action-level bundle"):
+        b.state_prior(np.zeros(29))

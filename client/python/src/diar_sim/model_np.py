@@ -107,15 +107,22 @@ def bigru_summary(p: dict, prefix: str, x: np.ndarray, layers: int) -> np.ndarra
 
 
 class Bundle:
-    """The skill model and V of a bundle directory, in numpy (float64)."""
+    """The skill model and V of a bundle directory, in numpy (float64).
+
+    An action-level bundle (``"kind": "action"``, e.g. IQL) has V but no skill model: only
+    :meth:`value` and the unit conversions work on it."""
 
     def __init__(self, directory: str | Path):
         d = Path(directory)
         self.manifest = json.loads((d / "manifest.json").read_text())
         nets = self.manifest["networks"]
-        self.skill_cfg = nets["skill"]["config"]
+        self.is_action = self.manifest.get("kind") == "action"
         self.value_cfg = nets["value"]["config"]
-        self.skill = load_safetensors(d / nets["skill"]["file"])
+        if self.is_action:
+            self.skill_cfg, self.skill = None, None
+        else:
+            self.skill_cfg = nets["skill"]["config"]
+            self.skill = load_safetensors(d / nets["skill"]["file"])
         self.value_p = load_safetensors(d / nets["value"]["file"])
         norm = self.manifest["normalization"]
         self.obs_mean = np.asarray(norm["obs_mean"], dtype=np.float64)
@@ -124,7 +131,7 @@ class Bundle:
         self.act_std = np.asarray(norm["act_std"], dtype=np.float64)
         self.low = np.asarray(self.manifest["action_low"], dtype=np.float64)
         self.high = np.asarray(self.manifest["action_high"], dtype=np.float64)
-        self.horizon = int(self.manifest["horizon"])
+        self.horizon = None if self.is_action else int(self.manifest["horizon"])
 
     # -- units ---------------------------------------------------------------------------------
     def normalize(self, obs):
@@ -137,19 +144,27 @@ class Bundle:
         return np.clip(np.asarray(a) * self.act_std + self.act_mean, self.low, self.high)
 
     # -- networks (normalised inputs) ------------------------------------------------------------
+    def _skill_model(self) -> dict:
+        if self.skill is None:
+            raise ValueError(f"{self.manifest['name']!r} is an action-level bundle: it has V but no skill model")
+        return self.skill
+
     def _gaussian_head(self, prefix: str, x):
+        self._skill_model()
         c = self.skill_cfg
         mean = mlp(self.skill, f"{prefix}mean.", x, 2, c["activation"], False, True)
         std = _softplus(mlp(self.skill, f"{prefix}std.", x, 2, c["activation"], False, True)) + c["min_std"]
         return mean, std
 
     def _conditional(self, prefix: str, x):
+        self._skill_model()
         c = self.skill_cfg
         h = mlp(self.skill, f"{prefix}trunk.", x, 2, c["activation"], False, False)
         return self._gaussian_head(f"{prefix}head.", h)
 
     def encode(self, states, actions):
         """q(z | s, a): states (B, H, obs), actions (B, H, act) → (mean, std) (B, latent)."""
+        self._skill_model()
         c = self.skill_cfg
         emb = mlp(self.skill, "encoder.embed.", np.asarray(states), 2, c["activation"], False, False)
         x = np.concatenate([emb, np.asarray(actions)], axis=-1)
