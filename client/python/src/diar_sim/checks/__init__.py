@@ -10,6 +10,7 @@
         [--states 32] [--samples 100] [--sampler ddpm:5]
     python -m diar_sim.checks rank --server HOST:PORT --model NAME --bundle DIR --dataset ANTMAZE.hdf5 \
         [--states 48] [--samples 32] [--min-goal-distance 4]
+    python -m diar_sim.checks q-latent --bundle DIR --dataset ANTMAZE.hdf5 [--segments 2000]
 
 * ``skill-replay``: encodes held-out dataset segments with the bundle's encoder (numpy
   re-implementation, :mod:`diar_sim.model_np`), puts the ball at each segment's start state and
@@ -47,6 +48,11 @@
   ranker (min(Q1, Q2); V of the state decoder's ŝ_{t+H}; V of the real end state; the first
   prior sample; the oracle) by the path progress toward the goal of the skill it picks, with
   each score's Spearman correlation with progress (:mod:`diar_sim.checks.rank_antmaze`).
+* ``q-latent`` (AntMaze): does Q use its latent, on the data themselves? On dataset windows with
+  their own encoder latent: the rank correlation of the advantage min(Q1, Q2)(s, z) − V(s) with
+  the path progress the window made, Q with the window's own latent against another window's,
+  and V(s_{t+H}) − V(s_t) against progress, per band of distance to the goal; no server, no
+  simulation (:mod:`diar_sim.checks.q_latent_antmaze`).
 * ``value-map``: V(x, y, vx = vy = 0) on a grid over the maze, drawn as a heat-map PNG with the
   walls and the evaluation goal; reports whether V rises toward the goal (Spearman of the cells'
   mean V with minus their shortest-path distance to the goal cell). ``--maze antmaze-*`` does the
@@ -63,6 +69,7 @@ from .execute import execute_skill, held_flags
 from .hold import hold_check
 from .loss_curves import loss_curves
 from .maze_paths import cell_distances, cell_of, goal_path_distances
+from .q_latent_antmaze import q_latent_antmaze
 from .rank_antmaze import rank_check_antmaze
 from .ranks import average_ranks, spearman, spearman_with_ties
 from .sampler import sampler_check
@@ -73,6 +80,6 @@ from .value_map_antmaze import value_map_antmaze
 
 __all__ = [
     "antmaze_skill_replay", "average_ranks", "cell_distances", "cell_of", "execute_skill", "goal_path_distances",
-    "held_flags", "hold_check", "loss_curves", "main", "rank_check_antmaze", "sampler_check", "skill_replay", "spearman",
+    "held_flags", "hold_check", "loss_curves", "main", "q_latent_antmaze", "rank_check_antmaze", "sampler_check", "skill_replay", "spearman",
     "spearman_with_ties", "value_map", "value_map_antmaze",
 ]

@@ -8,6 +8,7 @@ import sys
 
 from .hold import hold_check
 from .loss_curves import loss_curves
+from .q_latent_antmaze import q_latent_antmaze
 from .rank_antmaze import rank_check_antmaze
 from .sampler import sampler_check
 from .skill_replay import skill_replay
@@ -69,8 +70,15 @@ def main(argv=None) -> int:
                     help="start from the evaluation env's resets (the ant at rest at D4RL's start) instead of dataset states")
     rk.add_argument("--warmup-plans", type=int, default=0,
                     help="with --from-reset: first walk this many one-sample skills (the agent's own states)")
+    ql = sub.add_parser("q-latent")
+    ql.add_argument("--bundle", required=True)
+    ql.add_argument("--dataset", required=True, help="an AntMaze HDF5 file (its env_id picks the maze)")
+    ql.add_argument("--segments", type=int, default=2000)
+    ql.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
-    if a.cmd == "rank":
+    if a.cmd == "q-latent":
+        res = q_latent_antmaze(a.bundle, a.dataset, a.segments, a.seed)
+    elif a.cmd == "rank":
         res = rank_check_antmaze(a.server, a.model, a.bundle, a.dataset, a.states, a.samples, a.seed,
                                  a.min_goal_distance, a.max_goal_distance, a.from_reset,
                                  a.warmup_plans)

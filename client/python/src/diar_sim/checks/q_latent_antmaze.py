@@ -1,0 +1,85 @@
+"""``q-latent``: does Q use its latent? Stage 3's answer on the data themselves (AntMaze).
+
+The rank check (:mod:`.rank_antmaze`) measures Q on the prior's candidates, out of the data. This
+check asks the in-distribution question first, with no server and no simulation: on ``segments``
+random H-step windows of the dataset (within one episode each), with the window's **own** latent
+(the encoder's posterior mean, as the replay buffer holds it), does
+
+* the advantage ``A = min(Q1, Q2)(s, z) - V(s)`` order the windows by the **path progress** they
+  actually made (the drop in shortest-path distance to the evaluation goal over the window,
+  metres; :func:`.rank_antmaze.fine_path_distances`)?
+* Q tell the window's own latent from another window's? ``q_own_minus_other``: the mean of
+  ``Q(s, z_own) - Q(s, z_other)`` with ``z_other`` a seeded permutation of the windows' latents,
+  and its mean absolute value (how much Q moves at all when z changes);
+* V itself carry the progress (``V(s_{t+H}) - V(s_t)``, Spearman): the bound a ranker built on V
+  could reach.
+
+Every number is reported per band of start distance to the goal (metres of path), since the
+umaze files hold most of their rows hovering in the goal cell. A Q whose advantage has no rank
+correlation with progress and whose own-vs-other gap is ~0 ignores z: ranking candidates by it
+is ranking by noise. Rank correlations use average ranks for ties (windows that hover at the
+goal all make 0 m of progress on the path grid).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..model_np import Bundle
+from ..model_np_planning import load_planning_networks
+from .rank_antmaze import fine_path_distances
+from .ranks import spearman_with_ties as spearman
+from .segments import encoded_segments
+
+#: Bands of start distance to the goal (metres of path), the last one open.
+BANDS = ((0.0, 4.0), (4.0, 12.0), (12.0, 18.0), (18.0, np.inf))
+
+
+def _band_name(lo: float, hi: float) -> str:
+    return f"{lo:g}-{hi:g}m" if np.isfinite(hi) else f">{lo:g}m"
+
+
+def q_latent_antmaze(bundle_dir: str, dataset: str, segments: int = 2000, seed: int = 0) -> dict:
+    """See the module doc. ``dataset``: an AntMaze HDF5 file (its ``env_id`` picks the maze)."""
+    from .value_map_antmaze import antmaze_map, goal_region
+
+    b = Bundle(bundle_dir)
+    q, _ = load_planning_networks(bundle_dir)
+    maze, obs, _, starts, _, z, _ = encoded_segments(b, dataset, segments, seed)
+    h = b.horizon
+    amap = antmaze_map(maze)
+    dist = fine_path_distances(amap, goal_region(amap)[2])
+    d0, d1 = dist(obs[starts, :2]), dist(obs[starts + h, :2])
+    progress = d0 - d1
+    s0, s1 = b.normalize(obs[starts]), b.normalize(obs[starts + h])
+    q_own = q.min_q(s0, z)
+    q_other = q.min_q(s0, z[np.random.default_rng(seed + 1).permutation(len(z))])
+    v0, v1 = b.value(s0), b.value(s1)
+    ok = np.isfinite(progress)
+    bands = {}
+    for lo, hi in BANDS:
+        m = ok & (d0 <= hi) & ((d0 > lo) if lo > 0 else True)  # the first band holds the goal (0 m)
+        n = int(m.sum())
+        row = {"windows": n}
+        if n >= 3:
+            gap = q_own[m] - q_other[m]
+            row.update({
+                "progress_m": float(progress[m].mean()),
+                "spearman_advantage_progress": spearman(q_own[m] - v0[m], progress[m]),
+                "spearman_value_gain_progress": spearman(v1[m] - v0[m], progress[m]),
+                "q_own_minus_other": float(gap.mean()),
+                "q_own_minus_other_abs": float(np.abs(gap).mean()),
+                "advantage_std": float((q_own[m] - v0[m]).std()),
+                "q_std": float(q_own[m].std()),
+            })
+        bands[_band_name(lo, hi)] = row
+    return {
+        "maze": maze,
+        "model": b.manifest["name"],
+        "segments": int(ok.sum()),
+        "horizon": h,
+        "spearman_advantage_progress": spearman(q_own[ok] - v0[ok], progress[ok]),
+        "spearman_value_gain_progress": spearman(v1[ok] - v0[ok], progress[ok]),
+        "q_own_minus_other_abs": float(np.abs(q_own[ok] - q_other[ok]).mean()),
+        "bands": bands,
+    }

@@ -1,0 +1,95 @@
+"""The q-latent check (does Q use its latent, on the data's own windows) with the tiny AntMaze
+fixture bundle (random weights, H = 20) on a small generated AntMaze file."""
+import importlib
+import io
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+
+from diar_sim.antmaze.generate import generate_antmaze  # noqa: E402
+from diar_sim.checks import q_latent_antmaze  # noqa: E402
+from diar_sim.checks.cli import main  # noqa: E402
+from diar_sim.checks.rank_antmaze import fine_path_distances  # noqa: E402
+from diar_sim.checks.segments import encoded_segments  # noqa: E402
+from diar_sim.checks.value_map_antmaze import antmaze_map, goal_region  # noqa: E402
+from diar_sim.model_np import Bundle  # noqa: E402
+
+qmod = importlib.import_module("diar_sim.checks.q_latent_antmaze")  # the module (the package exports the function)
+
+FIXTURE = Path(__file__).resolve().parents[3] / "tests" / "fixtures" / "bundles" / "tiny-antmaze"
+SEGMENTS = 60
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("antqlat") / "data.hdf5"
+    res = generate_antmaze(out, env="antmaze-umaze", num_samples=3000, seed=0, chunk_size=1000, progress=False,
+                           log=io.StringIO())
+    assert res["complete"]
+    return out
+
+
+def _progress_by_latent(dataset):
+    """The path progress of each window, keyed by its latent's bytes, recomputed here."""
+    b = Bundle(FIXTURE)
+    maze, obs, _, starts, _, z, _ = encoded_segments(b, str(dataset), SEGMENTS, 0)
+    amap = antmaze_map(maze)
+    dist = fine_path_distances(amap, goal_region(amap)[2])
+    prog = dist(obs[starts, :2]) - dist(obs[starts + b.horizon, :2])
+    return b, {zk.tobytes(): p for zk, p in zip(z, prog)}
+
+
+def test_report_is_seeded_and_its_bands_partition_the_windows(dataset):
+    r = q_latent_antmaze(str(FIXTURE), str(dataset), SEGMENTS, 0)
+    assert r == q_latent_antmaze(str(FIXTURE), str(dataset), SEGMENTS, 0)
+    assert r["maze"] == "antmaze-umaze-v2" and r["horizon"] == 20
+    assert sum(band["windows"] for band in r["bands"].values()) == r["segments"] == SEGMENTS
+    assert list(r["bands"]) == ["0-4m", "4-12m", "12-18m", ">18m"]
+    # Random weights: Q moves when the latent changes, so the own-vs-other gap is not zero.
+    assert r["q_own_minus_other_abs"] > 0
+    for band in r["bands"].values():
+        if band["windows"] >= 3:
+            assert -1 <= band["spearman_advantage_progress"] <= 1 and band["q_std"] >= 0
+
+
+def test_a_q_that_ignores_z_has_no_own_vs_other_gap(dataset, monkeypatch):
+    real = qmod.load_planning_networks
+
+    def state_only(directory):
+        q, den = real(directory)
+        q.min_q = lambda s, z: np.asarray(s)[..., 0] * 0.5
+        return q, den
+
+    monkeypatch.setattr(qmod, "load_planning_networks", state_only)
+    r = q_latent_antmaze(str(FIXTURE), str(dataset), SEGMENTS, 0)
+    assert r["q_own_minus_other_abs"] == 0.0
+    for band in r["bands"].values():
+        if band["windows"] >= 3:
+            assert band["q_own_minus_other"] == 0.0
+
+
+def test_a_q_whose_advantage_is_the_progress_ranks_perfectly(dataset, monkeypatch):
+    b, progress = _progress_by_latent(dataset)
+    real = qmod.load_planning_networks
+
+    def oracle(directory):
+        q, den = real(directory)
+        q.min_q = lambda s, z: b.value(s) + np.array([progress.get(zk.tobytes(), -99.0) for zk in np.asarray(z)])
+        return q, den
+
+    monkeypatch.setattr(qmod, "load_planning_networks", oracle)
+    r = q_latent_antmaze(str(FIXTURE), str(dataset), SEGMENTS, 0)
+    # (V + progress) - V is the progress up to rounding, which splits a few of its ties.
+    assert r["spearman_advantage_progress"] == pytest.approx(1.0, abs=1e-3)
+    assert r["q_own_minus_other_abs"] > 0
+
+
+def test_cli_q_latent(dataset, capsys):
+    import json
+
+    assert main(["q-latent", "--bundle", str(FIXTURE), "--dataset", str(dataset), "--segments", "12"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["segments"] == 12 and "bands" in r
