@@ -93,3 +93,21 @@ def test_cli_q_latent(dataset, capsys):
     assert main(["q-latent", "--bundle", str(FIXTURE), "--dataset", str(dataset), "--segments", "12"]) == 0
     r = json.loads(capsys.readouterr().out)
     assert r["segments"] == 12 and "bands" in r
+
+
+def test_a_value_of_the_position_alone_has_no_posture_spread(dataset, monkeypatch):
+    class PositionValue(Bundle):
+        def value(self, s):
+            s = np.asarray(s)
+            return 0.1 * s[..., 0] - 0.2 * s[..., 1]
+
+    monkeypatch.setattr(qmod, "Bundle", PositionValue)
+    r = q_latent_antmaze(str(FIXTURE), str(dataset), SEGMENTS, 0)
+    checked = 0
+    for band in r["bands"].values():
+        if band["windows"] >= 3:
+            assert band["value_posture_std"] == pytest.approx(0.0, abs=1e-12)
+            # The same V on the standing pose: its gain ranks the windows as the real states' gain does.
+            assert band["spearman_standing_value_gain_progress"] == pytest.approx(band["spearman_value_gain_progress"])
+            checked += 1
+    assert checked >= 1

@@ -75,9 +75,10 @@ def main(argv=None) -> int:
     ql.add_argument("--dataset", required=True, help="an AntMaze HDF5 file (its env_id picks the maze)")
     ql.add_argument("--segments", type=int, default=2000)
     ql.add_argument("--seed", type=int, default=0)
+    ql.add_argument("--discount", type=float, default=0.995, help="Q/V's per-step discount: qv.gamma (default 0.995), or qv.gamma ** (1 / H) for qv.discount = per_segment")
     a = ap.parse_args(argv)
     if a.cmd == "q-latent":
-        res = q_latent_antmaze(a.bundle, a.dataset, a.segments, a.seed)
+        res = q_latent_antmaze(a.bundle, a.dataset, a.segments, a.seed, a.discount)
     elif a.cmd == "rank":
         res = rank_check_antmaze(a.server, a.model, a.bundle, a.dataset, a.states, a.samples, a.seed,
                                  a.min_goal_distance, a.max_goal_distance, a.from_reset,

@@ -12,7 +12,17 @@ random H-step windows of the dataset (within one episode each), with the window'
   ``Q(s, z_own) - Q(s, z_other)`` with ``z_other`` a seeded permutation of the windows' latents,
   and its mean absolute value (how much Q moves at all when z changes);
 * V itself carry the progress (``V(s_{t+H}) - V(s_t)``, Spearman): the bound a ranker built on V
-  could reach.
+  could reach;
+* Q fit the z-dependent part of its own target: Spearman of A with
+  ``gamma^H V(s_{t+H}) - V(s_t)`` (the target's advantage where a window earns no reward;
+  ``gamma`` = ``discount`` per step);
+* V see the position through the posture: ``value_posture_std`` is the std of
+  ``V(s) - V(standing ant at the same x, y)`` (the standing, resting pose of the value map,
+  :func:`.value_map_antmaze.standing_states`), ``standing_value_per_metre`` the least-squares slope
+  of the standing ant's V gain over the window against its progress, and
+  ``spearman_standing_value_gain_progress`` how well that position-only V ranks the windows. A
+  posture std many times the value of a metre means V's local differences are the posture's, not
+  the path's.
 
 Every number is reported per band of start distance to the goal (metres of path), since the
 umaze files hold most of their rows hovering in the goal cell. A Q whose advantage has no rank
@@ -39,9 +49,12 @@ def _band_name(lo: float, hi: float) -> str:
     return f"{lo:g}-{hi:g}m" if np.isfinite(hi) else f">{lo:g}m"
 
 
-def q_latent_antmaze(bundle_dir: str, dataset: str, segments: int = 2000, seed: int = 0) -> dict:
-    """See the module doc. ``dataset``: an AntMaze HDF5 file (its ``env_id`` picks the maze)."""
-    from .value_map_antmaze import antmaze_map, goal_region
+def q_latent_antmaze(bundle_dir: str, dataset: str, segments: int = 2000, seed: int = 0,
+                     discount: float = 0.995) -> dict:
+    """See the module doc. ``dataset``: an AntMaze HDF5 file (its ``env_id`` picks the maze);
+    ``discount``: Q/V's per-step discount (``qv.gamma``)."""
+    from ..antmaze.env import AntMazeEnv
+    from .value_map_antmaze import antmaze_map, goal_region, standing_states
 
     b = Bundle(bundle_dir)
     q, _ = load_planning_networks(bundle_dir)
@@ -55,6 +68,10 @@ def q_latent_antmaze(bundle_dir: str, dataset: str, segments: int = 2000, seed: 
     q_own = q.min_q(s0, z)
     q_other = q.min_q(s0, z[np.random.default_rng(seed + 1).permutation(len(z))])
     v0, v1 = b.value(s0), b.value(s1)
+    env = AntMazeEnv(amap)
+    stand0 = b.value(b.normalize(standing_states(env, obs[starts, :2])))
+    stand1 = b.value(b.normalize(standing_states(env, obs[starts + h, :2])))
+    target_advantage = discount**h * v1 - v0
     ok = np.isfinite(progress)
     bands = {}
     for lo, hi in BANDS:
@@ -71,6 +88,10 @@ def q_latent_antmaze(bundle_dir: str, dataset: str, segments: int = 2000, seed: 
                 "q_own_minus_other_abs": float(np.abs(gap).mean()),
                 "advantage_std": float((q_own[m] - v0[m]).std()),
                 "q_std": float(q_own[m].std()),
+                "spearman_advantage_value_target": spearman(q_own[m] - v0[m], target_advantage[m]),
+                "value_posture_std": float((v0[m] - stand0[m]).std()),
+                "standing_value_per_metre": float(np.polyfit(progress[m], stand1[m] - stand0[m], 1)[0]),
+                "spearman_standing_value_gain_progress": spearman(stand1[m] - stand0[m], progress[m]),
             })
         bands[_band_name(lo, hi)] = row
     return {
