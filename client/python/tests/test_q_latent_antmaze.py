@@ -95,19 +95,31 @@ def test_cli_q_latent(dataset, capsys):
     assert r["segments"] == 12 and "bands" in r
 
 
-def test_a_value_of_the_position_alone_has_no_posture_spread(dataset, monkeypatch):
-    class PositionValue(Bundle):
+def _path_value_bundle(posture_weight: float):
+    """A bundle class whose V is -0.02 per metre of path to the goal (plus, if asked, a term in
+    the normalised torso height: a V that also depends on the posture)."""
+    amap = antmaze_map("antmaze-umaze")
+    dist = fine_path_distances(amap, goal_region(amap)[2])
+
+    class PathValue(Bundle):
         def value(self, s):
             s = np.asarray(s)
-            return 0.1 * s[..., 0] - 0.2 * s[..., 1]
+            return -0.02 * dist(self.denormalize(s)[..., :2]) + posture_weight * s[..., 2]
 
-    monkeypatch.setattr(qmod, "Bundle", PositionValue)
-    r = q_latent_antmaze(str(FIXTURE), str(dataset), SEGMENTS, 0)
+    return PathValue
+
+
+def test_the_value_resolution_of_a_path_value_and_of_one_that_also_sees_the_posture(dataset, monkeypatch):
+    reports = {}
+    for w in (0.0, 0.05):
+        monkeypatch.setattr(qmod, "Bundle", _path_value_bundle(w))
+        reports[w] = q_latent_antmaze(str(FIXTURE), str(dataset), SEGMENTS, 0)
     checked = 0
-    for band in r["bands"].values():
-        if band["windows"] >= 3:
-            assert band["value_posture_std"] == pytest.approx(0.0, abs=1e-12)
-            # The same V on the standing pose: its gain ranks the windows as the real states' gain does.
-            assert band["spearman_standing_value_gain_progress"] == pytest.approx(band["spearman_value_gain_progress"])
+    for name, band in reports[0.0]["bands"].items():
+        if band.get("value_bins", 0) >= 1:
+            assert band["value_per_metre"] == pytest.approx(0.02, rel=1e-6)
+            assert band["value_spread_in_metres"] < 1.0  # a 0.5 m bin spans at most ~1 m of path
+            with_posture = reports[0.05]["bands"][name]
+            assert with_posture["value_spread_in_bin"] > band["value_spread_in_bin"]
             checked += 1
     assert checked >= 1

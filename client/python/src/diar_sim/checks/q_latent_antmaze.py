@@ -16,16 +16,19 @@ random H-step windows of the dataset (within one episode each), with the window'
 * Q fit the z-dependent part of its own target: Spearman of A with
   ``gamma^H V(s_{t+H}) - V(s_t)`` (the target's advantage where a window earns no reward;
   ``gamma`` = ``discount`` per step);
-* V see the position through the posture: ``value_posture_std`` is the std of
-  ``V(s) - V(standing ant at the same x, y)`` (the standing, resting pose of the value map,
-  :func:`.value_map_antmaze.standing_states`), ``standing_value_per_metre`` the least-squares slope
-  of the standing ant's V gain over the window against its progress, and
-  ``spearman_standing_value_gain_progress`` how well that position-only V ranks the windows. A
-  posture std many times the value of a metre means V's local differences are the posture's, not
-  the path's.
+* V resolve a metre: on a larger sample of dataset states (``STATE_SAMPLE`` per window),
+  ``value_per_metre`` is minus the least-squares slope of V(s) against the path distance over
+  the band, and ``value_spread_in_bin`` the median, over 0.5 m x 0.5 m bins of the torso's
+  (x, y) holding at least 5 states, of V's std within the bin: how much V varies with everything
+  but the position (posture, joint velocities, heading). Their ratio,
+  ``value_spread_in_metres``, is that spread in metres of path: where it is as large as the
+  progress that separates a good skill from a poor one, no V-based comparison of skills (Q's
+  targets, a ``future_value`` ranker, revaluation) can tell them apart. ``spearman_standing_value_gain_progress``
+  ranks the windows by the gain of V of the standing ant at their start and end (x, y)
+  (:func:`.value_map_antmaze.standing_states`, a probe off the data's states, so only its
+  ranking is reported): what a V of the position alone would say.
 
-Every number is reported per band of start distance to the goal (metres of path), since the
-umaze files hold most of their rows hovering in the goal cell. A Q whose advantage has no rank
+A Q whose advantage has no rank
 correlation with progress and whose own-vs-other gap is ~0 ignores z: ranking candidates by it
 is ranking by noise. Rank correlations use average ranks for ties (windows that hover at the
 goal all make 0 m of progress on the path grid).
@@ -41,12 +44,32 @@ from .rank_antmaze import fine_path_distances
 from .ranks import spearman_with_ties as spearman
 from .segments import encoded_segments
 
+#: Dataset states drawn per window for the value's resolution (``value_per_metre``, ``value_spread_in_bin``).
+STATE_SAMPLE = 20
+#: Side (m) of the (x, y) bins of ``value_spread_in_bin``, and the fewest states a bin needs.
+BIN_SIZE, BIN_MIN_STATES = 0.5, 5
+
 #: Bands of start distance to the goal (metres of path), the last one open.
 BANDS = ((0.0, 4.0), (4.0, 12.0), (12.0, 18.0), (18.0, np.inf))
 
 
 def _band_name(lo: float, hi: float) -> str:
     return f"{lo:g}-{hi:g}m" if np.isfinite(hi) else f">{lo:g}m"
+
+
+def _value_resolution(d, v, bins, lo: float, hi: float) -> dict:
+    """V per metre of path and V's spread within (x, y) bins, over the states of a band."""
+    m = np.isfinite(d) & (d <= hi) & ((d > lo) if lo > 0 else True)
+    if m.sum() < 3 or np.ptp(d[m]) == 0:
+        return {"value_states": int(m.sum())}
+    per_metre = -float(np.polyfit(d[m], v[m], 1)[0])
+    _, inverse, counts = np.unique(bins[m], axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    spreads = [float(v[m][inverse == k].std()) for k in np.flatnonzero(counts >= BIN_MIN_STATES)]
+    spread = float(np.median(spreads)) if spreads else None  # None, not NaN: reports compare equal
+    return {"value_states": int(m.sum()), "value_bins": len(spreads), "value_per_metre": per_metre,
+            "value_spread_in_bin": spread,
+            "value_spread_in_metres": spread / per_metre if spread is not None and per_metre > 0 else None}
 
 
 def q_latent_antmaze(bundle_dir: str, dataset: str, segments: int = 2000, seed: int = 0,
@@ -72,6 +95,10 @@ def q_latent_antmaze(bundle_dir: str, dataset: str, segments: int = 2000, seed: 
     stand0 = b.value(b.normalize(standing_states(env, obs[starts, :2])))
     stand1 = b.value(b.normalize(standing_states(env, obs[starts + h, :2])))
     target_advantage = discount**h * v1 - v0
+    rows = np.random.default_rng(seed + 2).integers(0, len(obs), STATE_SAMPLE * len(starts))
+    d_rows = dist(obs[rows, :2])
+    v_rows = b.value(b.normalize(obs[rows]))
+    bins = np.floor(obs[rows, :2] / BIN_SIZE).astype(np.int64)
     ok = np.isfinite(progress)
     bands = {}
     for lo, hi in BANDS:
@@ -89,10 +116,9 @@ def q_latent_antmaze(bundle_dir: str, dataset: str, segments: int = 2000, seed: 
                 "advantage_std": float((q_own[m] - v0[m]).std()),
                 "q_std": float(q_own[m].std()),
                 "spearman_advantage_value_target": spearman(q_own[m] - v0[m], target_advantage[m]),
-                "value_posture_std": float((v0[m] - stand0[m]).std()),
-                "standing_value_per_metre": float(np.polyfit(progress[m], stand1[m] - stand0[m], 1)[0]),
                 "spearman_standing_value_gain_progress": spearman(stand1[m] - stand0[m], progress[m]),
             })
+            row.update(_value_resolution(d_rows, v_rows, bins, lo, hi))
         bands[_band_name(lo, hi)] = row
     return {
         "maze": maze,
