@@ -225,3 +225,30 @@ fn config_that_disagrees_with_the_weights_is_a_shape_mismatch() {
     edit_manifest(tmp.path(), |m| m["networks"]["skill"]["config"]["hidden"] = 32.into());
     assert!(matches!(load(tmp.path()), Err(BundleError::ShapeMismatch { path, .. }) if path.ends_with("skill.safetensors")));
 }
+
+#[test]
+fn a_manifests_revaluation_margin_is_every_episodes_default() {
+    use diar::planner::{Planner, Policy, RevaluationOptions};
+
+    let tmp = tempfile::tempdir().unwrap();
+    fresh(tmp.path());
+    // Written without the key (the paper's rule, margin 0), so existing bundles read the same.
+    let raw: serde_json::Value = serde_json::from_slice(&std::fs::read(tmp.path().join(MANIFEST_FILE)).unwrap()).unwrap();
+    assert!(raw["planner"].get("revaluation_margin").is_none(), "{}", raw["planner"]);
+    let p = Planner::from_bundle(load(tmp.path()).unwrap()).unwrap();
+    assert_eq!(p.defaults().revaluation, RevaluationOptions::default());
+
+    edit_manifest(tmp.path(), |m| m["planner"]["revaluation_margin"] = 0.05.into());
+    let b = load(tmp.path()).unwrap();
+    assert_eq!(b.manifest.planner.revaluation_margin, 0.05);
+    let want = RevaluationOptions { margin: 0.05, ..RevaluationOptions::default() };
+    // Both ways of building a planner read it, and every other default stays the manifest's.
+    let from_bundle = Planner::from_bundle(b.clone()).unwrap();
+    let from_policy = Planner::from_policy(Policy::load(tmp.path(), &Device::Cpu).unwrap()).unwrap();
+    for d in [from_bundle.defaults(), from_policy.defaults()] {
+        assert_eq!(d.revaluation, want);
+        assert_eq!((d.num_samples, d.ranker, d.mode), (b.manifest.planner.num_samples, b.manifest.planner.ranker, diar::planner::Mode::Diar));
+    }
+    // Saving the manifest keeps the margin.
+    assert_eq!(serde_json::to_value(&b.manifest).unwrap()["planner"]["revaluation_margin"], 0.05);
+}

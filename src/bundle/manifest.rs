@@ -81,11 +81,27 @@ pub struct PlannerDefaults {
     /// says otherwise).
     #[serde(skip_serializing_if = "Ranker::is_q")]
     pub ranker: Ranker,
+    /// Adaptive Revaluation re-plans only when V(s_now) > V(ŝ_{t+H}) + this margin (V's units;
+    /// [`crate::planner::RevaluationOptions::margin`]). 0, the paper's rule, unless the manifest
+    /// says otherwise.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub revaluation_margin: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 impl Default for PlannerDefaults {
     fn default() -> Self {
-        Self { num_samples: 500, sampler: SamplerConfig::default(), guidance_weight: 0.0, q_ascent: QAscent::default(), ranker: Ranker::Q }
+        Self {
+            num_samples: 500,
+            sampler: SamplerConfig::default(),
+            guidance_weight: 0.0,
+            q_ascent: QAscent::default(),
+            ranker: Ranker::Q,
+            revaluation_margin: 0.0,
+        }
     }
 }
 

@@ -100,6 +100,7 @@ impl RandomBundleSpec {
                 guidance_weight: 0.0,
                 q_ascent: Default::default(),
                 ranker: Default::default(),
+                revaluation_margin: 0.0,
             },
             normalization: Normalization::identity(o, a),
             action_low: vec![-1.0; a],

@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::RevaluationOptions;
+use crate::bundle::PlannerDefaults;
 use crate::diffusion::{SamplerConfig, Schedule};
 use crate::error::{Error, Result};
 
@@ -55,6 +56,22 @@ pub struct EpisodeOptions {
     /// How a plan picks its latent among the candidates (the paper's min(Q1, Q2) by default).
     #[serde(default)]
     pub ranker: Ranker,
+}
+
+impl EpisodeOptions {
+    /// The defaults a skill bundle's manifest sets: its planner settings, mode DIAR, and
+    /// [`RevaluationOptions::default`] with the manifest's margin.
+    pub fn from_manifest(p: &PlannerDefaults) -> Self {
+        Self {
+            num_samples: p.num_samples,
+            sampler: p.sampler.clone(),
+            guidance_weight: p.guidance_weight,
+            mode: Mode::Diar,
+            revaluation: RevaluationOptions { margin: p.revaluation_margin, ..RevaluationOptions::default() },
+            q_ascent: p.q_ascent,
+            ranker: p.ranker,
+        }
+    }
 }
 
 /// How a plan picks its latent z* among the n candidates.

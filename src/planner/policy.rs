@@ -117,16 +117,7 @@ impl Planner<Policy> {
         let normalizer = Normalizer::new(&card.normalization, &card.action_low, &card.action_high);
         let (defaults, schedule, device) = match &policy {
             Policy::Skills(b) => {
-                let m = &b.manifest;
-                let defaults = EpisodeOptions {
-                    num_samples: m.planner.num_samples,
-                    sampler: m.planner.sampler.clone(),
-                    guidance_weight: m.planner.guidance_weight,
-                    mode: Mode::Diar,
-                    revaluation: RevaluationOptions::default(),
-                    q_ascent: m.planner.q_ascent,
-                    ranker: m.planner.ranker,
-                };
+                let defaults = EpisodeOptions::from_manifest(&b.manifest.planner);
                 (defaults, b.schedule.clone(), b.device.clone())
             }
             Policy::Action(b) => {

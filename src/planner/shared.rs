@@ -3,7 +3,7 @@
 
 use candle_core::{Device, Tensor};
 
-use super::{EpisodeOptions, Mode, Normalizer, PolicyNetworks, RevaluationOptions};
+use super::{EpisodeOptions, Normalizer, PolicyNetworks};
 use crate::bundle::Bundle;
 use crate::diffusion::Schedule;
 use crate::error::{Error, Result};
@@ -20,19 +20,11 @@ pub struct Planner<M: PolicyNetworks = super::Policy> {
 }
 
 impl Planner<Bundle> {
-    /// A planner over a loaded bundle, with the manifest's planner defaults and
-    /// [`RevaluationOptions::default`].
+    /// A planner over a loaded bundle, with the manifest's planner defaults
+    /// ([`EpisodeOptions::from_manifest`]).
     pub fn from_bundle(bundle: Bundle) -> Result<Self> {
         let m = &bundle.manifest;
-        let defaults = EpisodeOptions {
-            num_samples: m.planner.num_samples,
-            sampler: m.planner.sampler.clone(),
-            guidance_weight: m.planner.guidance_weight,
-            mode: Mode::Diar,
-            revaluation: RevaluationOptions::default(),
-            q_ascent: m.planner.q_ascent,
-            ranker: m.planner.ranker,
-        };
+        let defaults = EpisodeOptions::from_manifest(&m.planner);
         let normalizer = Normalizer::from_manifest(m);
         let schedule = bundle.schedule.clone();
         let device = bundle.device.clone();

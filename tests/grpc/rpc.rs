@@ -291,3 +291,22 @@ async fn plain_steps_overtake_queued_replans() {
     assert!(quick_done < replan_done, "the plain step waited behind a queued re-plan");
     busy.await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_bundles_revaluation_margin_is_the_default_a_request_can_override() {
+    use super::harness::{edit_manifest, write_tiny};
+    use tonic_health::pb::health_check_response::ServingStatus;
+
+    let dir = tempfile::tempdir().unwrap();
+    write_tiny(&dir.path().join("tiny"), "tiny", 7);
+    edit_manifest(&dir.path().join("tiny"), |m| m["planner"]["revaluation_margin"] = 0.05.into());
+    let server = TestServer::spawn(dir, |_| {}).await;
+    server.wait_status("", ServingStatus::Serving).await;
+    let mut c = server.policy().await;
+    let start = |options: Option<pb::EpisodeOptions>| pb::StartEpisodeRequest { model: "tiny".into(), seed: Some(1), options, ..Default::default() };
+    let default = c.start_episode(start(None)).await.unwrap().into_inner().options.unwrap();
+    assert_eq!((default.revaluation_margin, default.mode.as_deref()), (Some(0.05), Some("diar")));
+    let asked = pb::EpisodeOptions { revaluation_margin: Some(0.0), ..Default::default() };
+    let overridden = c.start_episode(start(Some(asked))).await.unwrap().into_inner().options.unwrap();
+    assert_eq!(overridden.revaluation_margin, Some(0.0));
+}

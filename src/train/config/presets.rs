@@ -24,6 +24,7 @@ impl TrainConfig {
                 guidance_weight: 0.0,
                 q_ascent: Default::default(),
                 ranker: Default::default(),
+                revaluation_margin: 0.0,
             },
         }
     }

@@ -150,6 +150,7 @@ impl TrainConfig {
         at_least_one("planner.num_samples", p.num_samples as u64)?;
         p.sampler.validate(&latent_schedule).map_err(|e| Error::invalid("planner.sampler", e.to_string()))?;
         non_negative("planner.guidance_weight", p.guidance_weight)?;
+        within("planner.revaluation_margin", p.revaluation_margin, (f64::NEG_INFINITY, false), (f64::INFINITY, false))?;
         self.validate_baseline()
     }
 
