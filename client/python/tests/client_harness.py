@@ -161,3 +161,17 @@ def shared_server() -> Server:
         _SHARED = start_server()
         atexit.register(_SHARED.stop)
     return _SHARED
+
+
+def small_antmaze_file(tmp_path_factory, name: str, rows: int) -> Path:
+    """A generated antmaze-umaze file of ``rows`` rows (seed 0, chunks of 1000: complete
+    1001-step episodes with time-outs, then a cut-off one), in a fresh temp dir ``name``."""
+    import io
+
+    from diar_sim.antmaze.generate import generate_antmaze
+
+    out = tmp_path_factory.mktemp(name) / "data.hdf5"  # the name says nothing: the map comes from env_id
+    res = generate_antmaze(out, env="antmaze-umaze", num_samples=rows, seed=0, chunk_size=1000, progress=False,
+                           log=io.StringIO())
+    assert res["complete"]
+    return out

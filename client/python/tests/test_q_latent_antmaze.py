@@ -1,7 +1,6 @@
 """The q-latent check (does Q use its latent, on the data's own windows) with the tiny AntMaze
 fixture bundle (random weights, H = 20) on a small generated AntMaze file."""
 import importlib
-import io
 from pathlib import Path
 
 import numpy as np
@@ -9,13 +8,14 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from diar_sim.antmaze.generate import generate_antmaze  # noqa: E402
 from diar_sim.checks import q_latent_antmaze  # noqa: E402
 from diar_sim.checks.cli import main  # noqa: E402
 from diar_sim.checks.rank_antmaze import fine_path_distances  # noqa: E402
 from diar_sim.checks.segments import encoded_segments  # noqa: E402
 from diar_sim.checks.value_map_antmaze import antmaze_map, goal_region  # noqa: E402
 from diar_sim.model_np import Bundle  # noqa: E402
+
+from client_harness import small_antmaze_file  # noqa: E402
 
 qmod = importlib.import_module("diar_sim.checks.q_latent_antmaze")  # the module (the package exports the function)
 
@@ -25,11 +25,7 @@ SEGMENTS = 60
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
-    out = tmp_path_factory.mktemp("antqlat") / "data.hdf5"
-    res = generate_antmaze(out, env="antmaze-umaze", num_samples=3000, seed=0, chunk_size=1000, progress=False,
-                           log=io.StringIO())
-    assert res["complete"]
-    return out
+    return small_antmaze_file(tmp_path_factory, "antqlat", 3000)
 
 
 def _progress_by_latent(dataset):

@@ -12,7 +12,6 @@ import pytest
 pytest.importorskip("mujoco")
 client_harness.need_module("grpc", "grpcio is not installed (pip install 'diar-sim[client]')")
 
-from diar_sim.antmaze.generate import generate_antmaze  # noqa: E402
 from diar_sim.antmaze.maps import get_map  # noqa: E402
 from diar_sim.checks import rank_check_antmaze  # noqa: E402
 from diar_sim.checks.cli import main  # noqa: E402
@@ -24,11 +23,7 @@ CHOICES = {"q", "future_value", "true_end_value", "first_sample", "oracle"}
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
-    out = tmp_path_factory.mktemp("antrank") / "data.hdf5"
-    res = generate_antmaze(out, env="antmaze-umaze", num_samples=2100, seed=0, chunk_size=1000, progress=False,
-                           log=io.StringIO())
-    assert res["complete"]
-    return out
+    return client_harness.small_antmaze_file(tmp_path_factory, "antrank", 2100)
 
 
 @pytest.fixture(scope="module")

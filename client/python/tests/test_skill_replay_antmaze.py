@@ -10,11 +10,12 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from diar_sim.antmaze.generate import generate_antmaze  # noqa: E402
 from diar_sim.checks import skill_replay  # noqa: E402
 from diar_sim.checks.cli import main  # noqa: E402
 from diar_sim.checks.segments import encoded_segments, read_dataset, window_starts  # noqa: E402
 from diar_sim.model_np import Bundle  # noqa: E402
+
+from client_harness import small_antmaze_file  # noqa: E402
 
 FIXTURE = Path(__file__).resolve().parents[3] / "tests" / "fixtures" / "bundles" / "tiny-antmaze"
 SEGMENTS = 6
@@ -27,11 +28,7 @@ FIELDS = ("mean_displacement_in_data", "policy_final_position_error", "policy_fi
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     # 3000 rows: two complete episodes (timeouts on rows 1000 and 2001) and a cut-off third.
-    out = tmp_path_factory.mktemp("antreplay") / "data.hdf5"  # the name says nothing: the map comes from env_id
-    res = generate_antmaze(out, env="antmaze-umaze", num_samples=3000, seed=0, chunk_size=1000, progress=False,
-                           log=io.StringIO())
-    assert res["complete"]
-    return out
+    return small_antmaze_file(tmp_path_factory, "antreplay", 3000)
 
 
 @pytest.fixture(scope="module")
