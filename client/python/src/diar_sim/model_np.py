@@ -144,27 +144,26 @@ class Bundle:
         return np.clip(np.asarray(a) * self.act_std + self.act_mean, self.low, self.high)
 
     # -- networks (normalised inputs) ------------------------------------------------------------
-    def _skill_model(self) -> dict:
+    def _require_skill_model(self) -> None:
+        """Raises for an action-level bundle (called by every entry point that uses the skill model)."""
         if self.skill is None:
             raise ValueError(f"{self.manifest['name']!r} is an action-level bundle: it has V but no skill model")
-        return self.skill
 
     def _gaussian_head(self, prefix: str, x):
-        self._skill_model()
         c = self.skill_cfg
         mean = mlp(self.skill, f"{prefix}mean.", x, 2, c["activation"], False, True)
         std = _softplus(mlp(self.skill, f"{prefix}std.", x, 2, c["activation"], False, True)) + c["min_std"]
         return mean, std
 
     def _conditional(self, prefix: str, x):
-        self._skill_model()
+        self._require_skill_model()
         c = self.skill_cfg
         h = mlp(self.skill, f"{prefix}trunk.", x, 2, c["activation"], False, False)
         return self._gaussian_head(f"{prefix}head.", h)
 
     def encode(self, states, actions):
         """q(z | s, a): states (B, H, obs), actions (B, H, act) → (mean, std) (B, latent)."""
-        self._skill_model()
+        self._require_skill_model()
         c = self.skill_cfg
         emb = mlp(self.skill, "encoder.embed.", np.asarray(states), 2, c["activation"], False, False)
         x = np.concatenate([emb, np.asarray(actions)], axis=-1)

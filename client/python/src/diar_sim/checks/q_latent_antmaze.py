@@ -28,9 +28,8 @@ random H-step windows of the dataset (within one episode each), with the window'
   (:func:`.value_map_antmaze.standing_states`, a probe off the data's states, so only its
   ranking is reported): what a V of the position alone would say.
 
-A Q whose advantage has no rank
-correlation with progress and whose own-vs-other gap is ~0 ignores z: ranking candidates by it
-is ranking by noise. Rank correlations use average ranks for ties (windows that hover at the
+A Q whose advantage has no rank correlation with progress and whose own-vs-other gap is ~0
+ignores z: ranking candidates by it is ranking by noise. Rank correlations use average ranks for ties (windows that hover at the
 goal all make 0 m of progress on the path grid).
 """
 
@@ -57,15 +56,21 @@ def _band_name(lo: float, hi: float) -> str:
     return f"{lo:g}-{hi:g}m" if np.isfinite(hi) else f">{lo:g}m"
 
 
+def _in_band(d, lo: float, hi: float):
+    """Distances in (lo, hi]; the first band (lo = 0) also holds the goal itself (0 m)."""
+    return np.isfinite(d) & (d <= hi) & ((d > lo) if lo > 0 else True)
+
+
 def _value_resolution(d, v, bins, lo: float, hi: float) -> dict:
     """V per metre of path and V's spread within (x, y) bins, over the states of a band."""
-    m = np.isfinite(d) & (d <= hi) & ((d > lo) if lo > 0 else True)
+    m = _in_band(d, lo, hi)
     if m.sum() < 3 or np.ptp(d[m]) == 0:
         return {"value_states": int(m.sum())}
-    per_metre = -float(np.polyfit(d[m], v[m], 1)[0])
+    d, v = d[m], v[m]
+    per_metre = -float(np.polyfit(d, v, 1)[0])
     _, inverse, counts = np.unique(bins[m], axis=0, return_inverse=True, return_counts=True)
     inverse = inverse.reshape(-1)
-    spreads = [float(v[m][inverse == k].std()) for k in np.flatnonzero(counts >= BIN_MIN_STATES)]
+    spreads = [float(v[inverse == k].std()) for k in np.flatnonzero(counts >= BIN_MIN_STATES)]
     spread = float(np.median(spreads)) if spreads else None  # None, not NaN: reports compare equal
     return {"value_states": int(m.sum()), "value_bins": len(spreads), "value_per_metre": per_metre,
             "value_spread_in_bin": spread,
@@ -91,6 +96,7 @@ def q_latent_antmaze(bundle_dir: str, dataset: str, segments: int = 2000, seed: 
     q_own = q.min_q(s0, z)
     q_other = q.min_q(s0, z[np.random.default_rng(seed + 1).permutation(len(z))])
     v0, v1 = b.value(s0), b.value(s1)
+    advantage, value_gain, gap = q_own - v0, v1 - v0, q_own - q_other
     env = AntMazeEnv(amap)
     stand0 = b.value(b.normalize(standing_states(env, obs[starts, :2])))
     stand1 = b.value(b.normalize(standing_states(env, obs[starts + h, :2])))
@@ -102,20 +108,19 @@ def q_latent_antmaze(bundle_dir: str, dataset: str, segments: int = 2000, seed: 
     ok = np.isfinite(progress)
     bands = {}
     for lo, hi in BANDS:
-        m = ok & (d0 <= hi) & ((d0 > lo) if lo > 0 else True)  # the first band holds the goal (0 m)
+        m = ok & _in_band(d0, lo, hi)
         n = int(m.sum())
         row = {"windows": n}
         if n >= 3:
-            gap = q_own[m] - q_other[m]
             row.update({
                 "progress_m": float(progress[m].mean()),
-                "spearman_advantage_progress": spearman(q_own[m] - v0[m], progress[m]),
-                "spearman_value_gain_progress": spearman(v1[m] - v0[m], progress[m]),
-                "q_own_minus_other": float(gap.mean()),
-                "q_own_minus_other_abs": float(np.abs(gap).mean()),
-                "advantage_std": float((q_own[m] - v0[m]).std()),
+                "spearman_advantage_progress": spearman(advantage[m], progress[m]),
+                "spearman_value_gain_progress": spearman(value_gain[m], progress[m]),
+                "q_own_minus_other": float(gap[m].mean()),
+                "q_own_minus_other_abs": float(np.abs(gap[m]).mean()),
+                "advantage_std": float(advantage[m].std()),
                 "q_std": float(q_own[m].std()),
-                "spearman_advantage_value_target": spearman(q_own[m] - v0[m], target_advantage[m]),
+                "spearman_advantage_value_target": spearman(advantage[m], target_advantage[m]),
                 "spearman_standing_value_gain_progress": spearman(stand1[m] - stand0[m], progress[m]),
             })
             row.update(_value_resolution(d_rows, v_rows, bins, lo, hi))
@@ -125,8 +130,8 @@ def q_latent_antmaze(bundle_dir: str, dataset: str, segments: int = 2000, seed: 
         "model": b.manifest["name"],
         "segments": int(ok.sum()),
         "horizon": h,
-        "spearman_advantage_progress": spearman(q_own[ok] - v0[ok], progress[ok]),
-        "spearman_value_gain_progress": spearman(v1[ok] - v0[ok], progress[ok]),
-        "q_own_minus_other_abs": float(np.abs(q_own[ok] - q_other[ok]).mean()),
+        "spearman_advantage_progress": spearman(advantage[ok], progress[ok]),
+        "spearman_value_gain_progress": spearman(value_gain[ok], progress[ok]),
+        "q_own_minus_other_abs": float(np.abs(gap[ok]).mean()),
         "bands": bands,
     }
