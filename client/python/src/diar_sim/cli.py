@@ -8,12 +8,16 @@ import sys
 
 from .antmaze.gait import GAITS as _GAITS
 from .antmaze.tasks import TASKS as _ANTMAZE_TASKS
+from .kitchen.tasks import TASKS as _KITCHEN_TASKS
 from .mazes import MAZES
 
 _ANTMAZE_CHOICES = [n for t in _ANTMAZE_TASKS for n in (t, t[:-3])]
+_KITCHEN_CHOICES = [n for t in _KITCHEN_TASKS for n in (t, t[:-3])]
 
 
 def _generate(args) -> int:
+    if args.env is not None and args.env.startswith("kitchen-"):
+        return _generate_kitchen(args)
     if args.env is not None:
         return _generate_antmaze(args)
     from .generate import generate
@@ -51,6 +55,26 @@ def _generate_antmaze(args) -> int:
     )
     if not res["complete"]:
         print(f"stopped after transition {res['t']} (rerun the same command to resume)")
+    return 0
+
+
+def _generate_kitchen(args) -> int:
+    from .kitchen.generate import ACTION_NOISE, generate_kitchen
+
+    res = generate_kitchen(
+        args.out,
+        env=args.env,
+        demos=args.demos,
+        seed=args.seed,
+        noise=ACTION_NOISE if args.noise is None else args.noise,
+        progress=not args.no_progress,
+        force=args.force,
+        stop_after_chunks=args.stop_after_chunks,
+    )
+    if not res["complete"]:
+        print(f"stopped after demonstration {res['demos_done']} (rerun the same command to resume)")
+    else:
+        print(json.dumps(res))
     return 0
 
 
@@ -117,17 +141,20 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="diar-sim", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
 
-    g = sub.add_parser("generate", help="generate (or resume) a D4RL-style maze2d or antmaze dataset")
+    g = sub.add_parser("generate", help="generate (or resume) a D4RL-style maze2d, antmaze or kitchen dataset")
     which = g.add_mutually_exclusive_group(required=True)
     which.add_argument("--maze", choices=sorted(MAZES), help="a maze2d dataset (maze2d-<maze>-v1)")
-    which.add_argument("--env", choices=_ANTMAZE_CHOICES, metavar="ANTMAZE_ID",
-                       help="an antmaze dataset: " + ", ".join(_ANTMAZE_CHOICES[::2]) + " (the -v2 suffix is optional)")
+    which.add_argument("--env", choices=_ANTMAZE_CHOICES + _KITCHEN_CHOICES, metavar="ENV_ID",
+                       help="an antmaze dataset: " + ", ".join(_ANTMAZE_CHOICES[::2]) + " (the -v2 suffix is optional), "
+                            "or a kitchen one (scripted demonstrations): " + ", ".join(_KITCHEN_CHOICES[::2]))
+    g.add_argument("--demos", type=int, default=None,
+                   help="kitchen only: number of demonstrations (default: complete 19, partial / mixed 600)")
     g.add_argument("--steps", "--num-samples", dest="steps", type=int, default=None,
                    help="number of transitions (default: D4RL's size; maze2d 1M / 2M / 4M, antmaze 1M)")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--out", required=True, help="output .hdf5 file")
     g.add_argument("--noise", type=float, default=None,
-                   help="action noise std (D4RL --noisy: maze2d 0.5, antmaze 0.2)")
+                   help="action noise std (D4RL --noisy: maze2d 0.5, antmaze 0.2; kitchen's scripted demos 0.05)")
     g.add_argument("--chunk-size", type=int, default=100_000,
                    help="steps per resumable chunk (part of the run's identity: keep it when resuming)")
     g.add_argument("--gait", choices=list(_GAITS), default="markov",

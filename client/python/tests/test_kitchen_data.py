@@ -1,0 +1,97 @@
+"""diar-sim generate --env kitchen-...: the dataset's keys, shapes and relabelling on tiny files,
+partial and mixed as one pool of demonstrations relabelled twice, and resuming."""
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from diar_sim import cli
+from diar_sim.kitchen import model as km
+from diar_sim.kitchen.generate import POOL_SEQUENCES, generate_kitchen
+from diar_sim.kitchen.tasks import MKBL, MKLS
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("kitchen")
+    out = {}
+    for env, n in (("kitchen-complete", 2), ("kitchen-partial", 3), ("kitchen-mixed", 3)):
+        out[env] = d / f"{env}.hdf5"
+        generate_kitchen(out[env], env, demos=n, seed=4, chunk_demos=2, progress=False)
+    return out
+
+
+def _read(path):
+    with h5py.File(path, "r") as f:
+        return {k: f[k][:] for k in ("observations", "actions", "rewards", "terminals", "timeouts", "infos/demo")}, dict(f.attrs)
+
+
+def test_keys_shapes_and_types(files):
+    data, attrs = _read(files["kitchen-complete"])
+    n = len(data["actions"])
+    assert data["observations"].shape == (n, 60) and data["observations"].dtype == np.float32
+    assert data["actions"].shape == (n, 9) and data["actions"].dtype == np.float32
+    assert data["rewards"].shape == (n,) and data["terminals"].dtype == bool and data["timeouts"].dtype == bool
+    assert np.all(np.abs(data["actions"]) <= 1.0)
+    assert attrs["env_id"] == "kitchen-complete-v0" and json.loads(attrs["targets"]) == list(MKLS)
+    assert "scripted" in attrs["source"]
+    stats = json.loads(attrs["stats"])
+    assert stats["demos"] == 2 and stats["rows"] == n
+
+
+def test_terminals_end_each_demonstration_and_the_goal_vector_is_the_targets(files):
+    data, _ = _read(files["kitchen-complete"])
+    demo = data["infos/demo"]
+    ends = np.flatnonzero(data["terminals"])
+    assert list(demo[ends]) == [0, 1] and ends[-1] == len(demo) - 1
+    assert np.all(demo[ends[:-1] + 1] == demo[ends[:-1]] + 1) and not data["timeouts"].any()
+    np.testing.assert_array_equal(data["observations"][:, 30:], np.broadcast_to(km.goal_vector(MKLS).astype(np.float32), (len(demo), 30)))
+
+
+def test_rewards_are_the_markovian_count_of_targets_satisfied_after_the_step(files):
+    for env, targets in (("kitchen-complete", MKLS), ("kitchen-mixed", MKBL)):
+        data, _ = _read(files[env])
+        obs, r, term = data["observations"], data["rewards"], data["terminals"]
+        # within a demonstration, the post-step observation of row t is row t + 1's observation
+        inside = np.flatnonzero(~term)
+        want = np.array([len(km.completed(obs[t + 1].astype(np.float64), targets)) for t in inside])
+        np.testing.assert_array_equal(r[inside], want)
+        assert set(np.unique(r)) <= {0.0, 1.0, 2.0, 3.0, 4.0}
+    complete, _ = _read(files["kitchen-complete"])
+    assert complete["rewards"].max() >= 3  # the scripted complete demonstrations do the targets
+
+
+def test_partial_and_mixed_are_one_pool_relabelled(files):
+    partial, pa = _read(files["kitchen-partial"])
+    mixed, ma = _read(files["kitchen-mixed"])
+    np.testing.assert_array_equal(partial["actions"], mixed["actions"])
+    np.testing.assert_array_equal(partial["observations"][:, :30], mixed["observations"][:, :30])
+    np.testing.assert_array_equal(mixed["observations"][0, 30:], km.goal_vector(MKBL).astype(np.float32))
+    assert json.loads(ma["targets"]) == list(MKBL)
+    assert not any(set(s) == set(MKBL) for s in POOL_SEQUENCES)  # mixed has no full solution
+    assert MKLS in POOL_SEQUENCES  # partial has some
+
+
+def test_resume_writes_the_same_bytes(tmp_path, files):
+    out = tmp_path / "c.hdf5"
+    r = generate_kitchen(out, "kitchen-complete", demos=2, seed=4, chunk_demos=1, progress=False, stop_after_chunks=1)
+    assert r == {"complete": False, "demos_done": 1} and not out.exists()
+    generate_kitchen(out, "kitchen-complete", demos=2, seed=4, chunk_demos=1, progress=False)
+    a, _ = _read(out)
+    b, _ = _read(files["kitchen-complete"])
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
+    # finished: a rerun returns its stats; other settings are refused
+    assert generate_kitchen(out, "kitchen-complete", demos=2, seed=4, chunk_demos=1, progress=False)["complete"]
+    with pytest.raises(SystemExit, match="other settings"):
+        generate_kitchen(out, "kitchen-complete", demos=3, seed=4, chunk_demos=1, progress=False)
+
+
+def test_cli_generates_a_kitchen_file(tmp_path, capsys):
+    out = tmp_path / "cli.hdf5"
+    assert cli.main(["generate", "--env", "kitchen-complete", "--demos", "1", "--out", str(out), "--no-progress"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["demos"] == 1
+    with h5py.File(out, "r") as f:
+        assert f["observations"].shape[1] == 60
