@@ -82,7 +82,7 @@ def test_task_table():
     assert (m.name, m.env_id, m.horizon, m.obs_dim, m.act_dim, m.terminates_at_goal) == (
         "umaze", "maze2d-umaze-v1", 300, 4, 2, False)
     assert evaluate.eval_task("umaze") == m
-    for bad in ("antmaze-huge", "maze2d-huge", "kitchen-complete"):
+    for bad in ("antmaze-huge", "maze2d-huge", "kitchen-hard"):
         with pytest.raises(ValueError, match="unknown env"):
             evaluate.eval_task(bad)
     assert t.normalized_score(1.0) == 100.0 and t.normalized_score(0.0) == 0.0

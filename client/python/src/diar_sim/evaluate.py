@@ -1,4 +1,4 @@
-"""``diar-eval``: D4RL-style maze2d-v1 and antmaze-v2 evaluation of a served DIAR policy in real MuJoCo.
+"""``diar-eval``: D4RL-style maze2d-v1, antmaze-v2 and kitchen-v0 evaluation of a served DIAR policy in real MuJoCo.
 
 ::
 
@@ -39,6 +39,16 @@ percentiles, each episode's ``goal``, and an ``antmaze`` block. The model must h
 act_dim 8 (``--model``: an AntMaze bundle); a model whose dims do not match the env is refused.
 With ``--vector K`` an env that terminates is not stepped again and its slot leaves the ActBatch
 (its server episode does not act again; it is ended with the others); the other slots go on.
+
+**Kitchen** (``--env kitchen-{complete,partial,mixed}[-v0]``, the envs of :mod:`diar_sim.kitchen`,
+D4RL's semantics): the Franka starts at D4RL's fixed reset, four target subtasks count in any
+order, each paying 1 once when its element comes within 0.3 of its goal in the noisy
+observation, the episode **terminates** when all four are done, else ends at 280 steps. D4RL's
+reference scores are 0 / 4, so the score is 25 x the tasks completed. The reference code's
+kitchen loop (LDCQ's ``eval/plan_skills_diffusion_franka.py``) reports the summed rewards x 25,
+the same number, so the first-reach score is the D4RL score here as well. The result adds
+``tasks_completed_mean``, ``all_tasks_rate`` and a ``kitchen`` block; the model must have
+obs_dim 60 and act_dim 9; ``--plot`` (top-down maze figures) is refused.
 
 Episode ``e`` of seed ``s`` resets the env and seeds the server episode from
 ``numpy.random.SeedSequence([s, e])``, so a result does not depend on ``--vector`` or on the
@@ -87,7 +97,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--env", required=True,
                    help="maze2d-umaze | maze2d-medium | maze2d-large (-v1 optional) | antmaze-umaze | "
                         "antmaze-umaze-diverse | antmaze-medium-diverse | antmaze-large-diverse | "
-                        "antmaze-medium-play | antmaze-large-play (-v2 optional)")
+                        "antmaze-medium-play | antmaze-large-play (-v2 optional) | kitchen-complete | "
+                        "kitchen-partial | kitchen-mixed (-v0 optional)")
     p.add_argument("--episodes", type=int, default=100, help="episodes per seed (default 100)")
     p.add_argument("--seeds", type=int, default=5, help="number of seeds (default 5)")
     p.add_argument("--first-seed", type=int, default=0)

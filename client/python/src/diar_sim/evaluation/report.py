@@ -26,7 +26,9 @@ def format_report(res: dict) -> str:
             f"{r['start']:>12.1f} / {r['horizon']:.1f} / {r['revaluation']:.1f}"
         )
     r = o["replans_per_episode"]
-    if res.get("antmaze"):
+    if res.get("kitchen"):
+        lines += ["", *_kitchen_scores(res)]
+    elif res.get("antmaze"):
         lines += ["", *_antmaze_scores(res)]
     else:
         lines += _maze2d_scores(res)
@@ -34,6 +36,19 @@ def format_report(res: dict) -> str:
         f"replans per episode: start {r['start']:.2f}, horizon {r['horizon']:.2f}, revaluation {r['revaluation']:.2f}")
     _latency_lines(lines, res, lat)
     return "\n".join(lines)
+
+
+def _kitchen_scores(res: dict) -> list[str]:
+    """Kitchen's score lines: 25 x tasks completed; the first-reach score is the same number."""
+    o = res["overall"]
+    return [
+        f"D4RL normalized score = 25 x tasks completed: {o['normalized_score_mean']:.1f} ± "
+        f"{o['normalized_score_std_over_seeds']:.1f} (mean ± std over {len(res['per_seed'])} seeds; "
+        f"std over episodes {o['normalized_score_std_over_episodes']:.1f})",
+        f"tasks completed per episode {o['tasks_completed_mean']:.2f} of {len(res['kitchen']['targets'])} "
+        f"({', '.join(res['kitchen']['targets'])}); all four in {o['all_tasks_rate']:.3f} of {o['episodes']} episodes",
+        "first-reach score (reference code's kitchen loop: rewards summed, x 25): the same number as the D4RL score",
+    ]
 
 
 def _antmaze_scores(res: dict) -> list[str]:

@@ -43,6 +43,8 @@ class Evaluator:
             sampler_steps=args.sampler_steps, **dict(args.option or []),
         )
         self.plot_keys = set()
+        if args.plot and self.task.is_kitchen:
+            raise SystemExit("--plot draws top-down maze trajectories; kitchen has none")
         if args.plot:
             for s in range(args.first_seed, args.first_seed + args.seeds):
                 for e in range(min(args.plot_episodes, args.episodes)):
@@ -168,7 +170,9 @@ class Evaluator:
             raise SystemExit(f"model {info.name} has obs_dim {info.obs_dim}, act_dim {info.act_dim}; "
                              f"{t.family} needs {t.obs_dim} and {t.act_dim}"
                              + (f" ({t.env_id}: D4RL's 29-dim ant observation, 8 torques): serve an AntMaze bundle"
-                                if t.is_antmaze else ""))
+                                if t.is_antmaze else "")
+                             + (f" ({t.env_id}: D4RL's 60-dim kitchen observation, 9 joint velocities): serve a kitchen bundle"
+                                if t.is_kitchen else ""))
         random_note = " (RANDOM WEIGHTS: a placeholder, not a trained policy)" if info.random_weights else ""
         self.log(f"{t.env_id} via {a.server}: model {info.name} v{info.version}{random_note}, "
                  f"{a.episodes} episodes x {a.seeds} seeds, {self.horizon} steps each, "
@@ -259,6 +263,8 @@ class Evaluator:
         }
         if t.is_antmaze:  # maze2d's result keeps exactly its keys
             res["antmaze"] = t.info()
+        if t.is_kitchen:
+            res["kitchen"] = t.info()
         return res
 
     def plot(self, episodes: list[Episode], info) -> list[str]:

@@ -24,13 +24,17 @@ def summarize(task, episodes: list[dict]) -> tuple[list[dict], dict]:
     ``first_success_step``, ``steps`` and ``replans`` are all it reads). ``task``: an
     :class:`~.tasks.EvalTask` or its name (a result's ``"maze"`` field).
 
+    Kitchen: the score is 25 x tasks completed and the first-reach score the same number (the
+    reference code's loop sums the rewards); the overall block adds ``tasks_completed_mean`` and
+    ``all_tasks_rate``; ``steps_to_goal`` there counts the steps to the first completed task.
+
     AntMaze (an env that terminates at the goal): the score is 100 x the success rate; the
     first-reach score is computed by the same rule and is the same number (see
     :data:`~.tasks.ANTMAZE_FIRST_REACH`); the held fraction is None; the overall block adds
     ``steps_to_goal`` (percentiles of the steps taken by the episodes that reached the goal)."""
     task = eval_task(task)
     normalized_score = task.normalized_score
-    horizon_credit = lambda e: float(e["steps"] - e["first_success_step"]) if e["first_success_step"] is not None else 0.0  # noqa: E731
+    horizon_credit = task.first_reach_credit
     per_seed = []
     for seed in sorted({e["seed"] for e in episodes}):
         eps = [e for e in episodes if e["seed"] == seed]
@@ -66,6 +70,10 @@ def summarize(task, episodes: list[dict]) -> tuple[list[dict], dict]:
         "episodes": len(episodes),
         "steps": int(sum(e["steps"] for e in episodes)),
     }
+    if task.is_kitchen:
+        n_targets = task.ref_max_score
+        overall["tasks_completed_mean"] = float(rets.mean())
+        overall["all_tasks_rate"] = float(np.mean(rets >= n_targets))
     if task.terminates_at_goal:
         overall["steps_to_goal"] = percentiles([e["first_success_step"] + 1 for e in reached])
         # the same numbers by construction (steps - k = 1 = the return of a reached episode): checked, not assumed

@@ -11,6 +11,13 @@ Two families, one description each:
   return 0 or 1 with reference scores 0 / 1, so the score is 100 x the success rate; 29-dim
   observations, 8-dim actions.
 
+* **kitchen** (``kitchen-{complete,partial,mixed}[-v0]``, :mod:`diar_sim.kitchen.env`): D4RL's fixed
+  reset, four target subtasks in any order, each paying 1 once, **terminates** when all four are
+  done, 280 steps, reference scores 0 / 4, so the score is 25 x the tasks completed; 60-dim
+  observations, 9-dim actions. The reference code's kitchen loop (LDCQ
+  eval/plan_skills_diffusion_franka.py) reports the same number (sum of rewards / episodes x 25),
+  so the first-reach score is the D4RL score here too.
+
 The runner, the scores, the report and the plots read only this description, so maze2d's
 behaviour and result JSON are those of the maze2d-only ``diar-eval`` it replaced.
 """
@@ -29,6 +36,13 @@ ANTMAZE_FIRST_REACH = (
 )
 
 
+KITCHEN_FIRST_REACH = (
+    "Kitchen: the reference code's loop (LDCQ eval/plan_skills_diffusion_franka.py) reports the sum of the "
+    "env's rewards over episodes x 25, each task paying once and the episode ending when all four are done: "
+    "that is D4RL's normalised score, so the first-reach score IS the D4RL score, not a second number."
+)
+
+
 @dataclass(frozen=True)
 class EvalTask:
     """One evaluation env as ``diar-eval`` runs it.
@@ -37,7 +51,7 @@ class EvalTask:
     ``"umaze"`` for maze2d-umaze-v1 (as before), ``"antmaze-umaze-diverse"`` for AntMaze.
     """
 
-    family: str  # "maze2d" | "antmaze"
+    family: str  # "maze2d" | "antmaze" | "kitchen"
     name: str
     env_id: str  # the D4RL id: "maze2d-umaze-v1", "antmaze-umaze-diverse-v2"
     gym_id: str  # the registered gymnasium id ("diar_sim/<env_id>"), TimeLimit included
@@ -47,11 +61,24 @@ class EvalTask:
     terminates_at_goal: bool
     ref_min_score: float
     ref_max_score: float
-    maze: str  # the layout: "umaze" | "medium" | "large"
+    maze: str  # the layout: "umaze" | "medium" | "large" ("" for kitchen)
 
     @property
     def is_antmaze(self) -> bool:
         return self.family == "antmaze"
+
+    @property
+    def is_kitchen(self) -> bool:
+        return self.family == "kitchen"
+
+    def first_reach_credit(self, episode: dict) -> float:
+        """An episode's first-reach return: the reference code's T - k from the first reward
+        (maze2d; 1 for a reached AntMaze episode, which ends there), or on kitchen the return
+        itself (its loop sums the once-paid task rewards)."""
+        if self.is_kitchen:
+            return float(episode["return"])
+        k = episode["first_success_step"]
+        return float(episode["steps"] - k) if k is not None else 0.0
 
     def normalized_score(self, ret: float) -> float:
         """D4RL normalisation in percent: 100 (ret - ref_min) / (ref_max - ref_min)."""
@@ -73,6 +100,8 @@ class EvalTask:
 
     def plot(self, positions, replans, goal, path: str | Path, title: str = "") -> Path:
         """One trajectory PNG over the maze's walls, re-plans marked (:mod:`diar_sim.plotting`)."""
+        if self.is_kitchen:
+            raise ValueError("kitchen episodes have no top-down trajectory figure (--plot is for the mazes)")
         from .. import plotting
 
         if self.is_antmaze:
@@ -84,7 +113,15 @@ class EvalTask:
         return plotting.plot_episode(get_maze(self.maze), positions, replans, goal, path, title)
 
     def info(self) -> dict | None:
-        """The result's ``"antmaze"`` block (None for maze2d, whose result has none)."""
+        """The result's ``"antmaze"`` or ``"kitchen"`` block (None for maze2d, whose result has none)."""
+        if self.is_kitchen:
+            from ..kitchen.model import BONUS_THRESH
+            from ..kitchen.tasks import get_task
+
+            return {"targets": list(get_task(self.env_id).targets), "threshold": BONUS_THRESH,
+                    "terminates_when_all_done": True, "max_episode_steps": self.horizon,
+                    "score": "25 x tasks completed (D4RL normalised return, ref min 0, max 4)",
+                    "first_reach": KITCHEN_FIRST_REACH}
         if not self.is_antmaze:
             return None
         from ..antmaze.env import GOAL_RADIUS
@@ -114,12 +151,22 @@ def _antmaze(name: str) -> EvalTask:
                     t.max_episode_steps, 29, 8, True, REF_MIN_SCORE, REF_MAX_SCORE, t.maze)
 
 
+def _kitchen(name: str) -> EvalTask:
+    from ..kitchen.model import ACT_DIM, MAX_EPISODE_STEPS, OBS_DIM
+    from ..kitchen.tasks import REF_MAX_SCORE, REF_MIN_SCORE, get_task, kitchen_env_id
+
+    t = get_task(name)
+    return EvalTask("kitchen", t.name, t.d4rl_env_id, kitchen_env_id(t.d4rl_env_id), MAX_EPISODE_STEPS,
+                    OBS_DIM, ACT_DIM, True, REF_MIN_SCORE, REF_MAX_SCORE, "")
+
+
 def env_names() -> list[str]:
     """Every ``--env`` value (without version suffix)."""
     from ..antmaze.tasks import TASKS
+    from ..kitchen.tasks import TASKS as KITCHEN
     from .episodes import ENV_IDS
 
-    return sorted(ENV_IDS) + sorted(k.removesuffix("-v2") for k in TASKS)
+    return sorted(ENV_IDS) + sorted(k.removesuffix("-v2") for k in TASKS) + sorted(k.removesuffix("-v0") for k in KITCHEN)
 
 
 def eval_task(env) -> EvalTask:
@@ -131,9 +178,15 @@ def eval_task(env) -> EvalTask:
     from .episodes import maze_of
 
     from ..antmaze.tasks import is_antmaze_id
+    from ..kitchen.tasks import is_kitchen_id
 
     e = str(env).split("/")[-1]
-    if is_antmaze_id(e):
+    if is_kitchen_id(e):
+        try:
+            return _kitchen(e)
+        except ValueError:
+            pass
+    elif is_antmaze_id(e):
         try:
             return _antmaze(e)
         except ValueError:
