@@ -10,7 +10,9 @@
 //! no transformer prior); the test fixture is
 //! `write_random_bundle tests/fixtures/bundles/tiny --tiny --name tiny --seed 7`, and the
 //! AntMaze-shaped one
-//! `write_random_bundle tests/fixtures/bundles/tiny-antmaze --tiny --name tiny-antmaze --seed 7 --obs-dim 29 --act-dim 8 --horizon 20`.
+//! `write_random_bundle tests/fixtures/bundles/tiny-antmaze --tiny --name tiny-antmaze --seed 7 --obs-dim 29 --act-dim 8 --horizon 20`,
+//! and the kitchen-shaped one
+//! `write_random_bundle tests/fixtures/bundles/tiny-kitchen --tiny --name tiny-kitchen --seed 7 --obs-dim 60 --act-dim 9 --horizon 20`.
 
 use std::path::PathBuf;
 
