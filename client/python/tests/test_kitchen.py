@@ -151,3 +151,22 @@ def test_each_scripted_skill_completes_its_subtask_from_the_reset_state(element)
     assert 20 < len(d) < 150
     assert np.all(np.abs(d.actions) <= 1.0)
     np.testing.assert_array_equal(d.observations[1:], d.next_observations[:-1])
+
+
+def test_reference_score_runs_the_demonstrator_under_the_eval_protocol():
+    from diar_sim.kitchen.reference import kitchen_reference_score
+
+    r = kitchen_reference_score("kitchen-mixed", episodes=1, seed=2)
+    assert r["env_id"] == "kitchen-mixed-v0" and r["targets"] == list(MKBL) and r["episodes"] == 1
+    assert r["normalized_score"] == 25 * r["tasks_completed_mean"] and r["normalized_score"] in (0, 25, 50, 75, 100)
+    assert r["tasks_completed_mean"] >= 3  # the scripted skills do mixed's targets too
+    assert r["steps_p50"] <= 280
+
+
+def test_a_demonstration_stops_when_the_eval_env_terminates():
+    from diar_sim.kitchen.demos import run_demo
+
+    env = KitchenEnv(tasks=("light switch",))
+    d = run_demo(("light switch", "slide cabinet"), np.random.default_rng(100), env=env)
+    assert d.rewards.sum() == 1.0 and d.rewards[-1] == 1.0  # ended on the step that completed it
+    assert len(d.skill_steps) == 1

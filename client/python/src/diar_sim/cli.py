@@ -87,6 +87,19 @@ def _plot_dataset(args) -> int:
 
 
 def _reference_score(args) -> int:
+    if args.env and args.env.startswith("kitchen-"):
+        from .kitchen.reference import kitchen_reference_score
+
+        kw = {} if args.noise is None else {"noise": args.noise}
+        r = kitchen_reference_score(args.env, episodes=args.episodes, seed=args.seed, **kw)
+        if args.json:
+            print(json.dumps(r))
+        else:
+            print(f"{r['env_id']} data controller ({r['controller']}, action noise {r['action_noise_std']}): "
+                  f"{r['episodes']} episodes, seed {r['seed']}: normalized score {r['normalized_score']:.1f}, "
+                  f"tasks {r['tasks_completed_mean']:.2f} of 4, all four {r['all_tasks_rate']:.2f}, "
+                  f"steps p50 {r['steps_p50']:.0f} of {r['max_episode_steps']}; {r['steps_per_s']:.0f} steps/s")
+        return 0
     if args.env:
         from .antmaze.reference import antmaze_reference_score
 
@@ -166,13 +179,15 @@ def build_parser() -> argparse.ArgumentParser:
     g.set_defaults(func=_generate)
 
     r = sub.add_parser("reference-score", help="score D4RL's reference controller (maze2d) or the data's "
-                                              "controller (antmaze) in the evaluation env")
+                                              "controller (antmaze, kitchen) in the evaluation env")
     rw = r.add_mutually_exclusive_group(required=True)
     rw.add_argument("--maze", choices=sorted(MAZES))
-    rw.add_argument("--env", choices=_ANTMAZE_CHOICES, metavar="ANTMAZE_ID",
-                    help="an antmaze task: its data's trot and D4RL's waypoint planner (diar_sim.antmaze.reference)")
+    rw.add_argument("--env", choices=_ANTMAZE_CHOICES + _KITCHEN_CHOICES, metavar="ENV_ID",
+                    help="an antmaze task: its data's trot and D4RL's waypoint planner (diar_sim.antmaze.reference); "
+                         "a kitchen task: the scripted demonstrator doing its four targets (diar_sim.kitchen.reference)")
     r.add_argument("--gait", choices=list(_GAITS), default="markov", help="antmaze only: the trot")
-    r.add_argument("--noise", type=float, default=None, help="antmaze only: action noise std (default 0.2)")
+    r.add_argument("--noise", type=float, default=None,
+                   help="antmaze / kitchen: action noise std (default antmaze 0.2, kitchen 0.05)")
     r.add_argument("--episodes", type=int, default=100)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--policy", choices=["controller", "random"], default="controller")

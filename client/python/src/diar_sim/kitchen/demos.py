@@ -44,6 +44,7 @@ class Demo:
     completed: list[str]
     skill_steps: list[int]
     skill_reached: list[bool]  # each skill's element within the threshold when the skill ended
+    rewards: np.ndarray  # (T,) the env's rewards (the data's are relabelled later)
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -54,28 +55,37 @@ def style_for(rng: np.random.Generator) -> ks.Style:
     return ks.Style(rng, jitter=float(rng.uniform(0.005, 0.015)), speed=float(rng.uniform(0.8, 1.2)))
 
 
-def run_demo(sequence, rng: np.random.Generator, action_noise: float = 0.05, env: KitchenEnv | None = None) -> Demo:
+def run_demo(sequence, rng: np.random.Generator, action_noise: float = 0.05, env: KitchenEnv | None = None,
+             max_steps: int | None = None) -> Demo:
     """Runs one demonstration of ``sequence`` (element names) with ``rng`` (its style, the
-    observation noise and the action noise all come from it)."""
+    observation noise and the action noise all come from it). With ``max_steps``, or an ``env``
+    that terminates (the evaluation env: all its tasks done), the demonstration stops there;
+    ``Demo.rewards`` holds the env's rewards."""
     env = env or KitchenEnv(tasks=km.ELEMENTS, remove_task_when_completed=False, terminate_on_tasks_completed=False)
     obs, _ = env.reset(seed=int(rng.integers(2**31)))
     style = style_for(rng)
     scene = ks.Scene(env.model, env.data, style)
-    rows_o, rows_a, rows_n, steps, reached = [], [], [], [], []
+    rows_o, rows_a, rows_n, rewards, steps, reached = [], [], [], [], [], []
+    over = False
     for element in sequence:
         n = 0
         for pos, rot, grip, speed in SKILLS[element](scene):
             a = kc.action_for(env.model, env.data, obs[: km.N_ROBOT], pos, rot, grip, style.gains(speed))
             a = np.clip(a + rng.normal(0.0, action_noise, size=km.ACT_DIM), -1.0, 1.0)
-            nxt, *_ = env.step(a)
+            nxt, r, terminated, *_ = env.step(a)
             rows_o.append(obs)
             rows_a.append(a)
             rows_n.append(nxt)
+            rewards.append(r)
             obs = nxt
             n += 1
-            if n >= SKILL_STEP_LIMIT:
+            over = terminated or (max_steps is not None and len(rows_a) >= max_steps)
+            if n >= SKILL_STEP_LIMIT or over:
                 break
         steps.append(n)
         reached.append(km.element_distance(env.data.qpos, element) < km.BONUS_THRESH)
+        if over:
+            break
     done = [e for e in sequence if km.element_distance(env.data.qpos, e) < km.BONUS_THRESH]
-    return Demo(tuple(sequence), np.asarray(rows_o), np.asarray(rows_a), np.asarray(rows_n), done, steps, reached)
+    return Demo(tuple(sequence), np.asarray(rows_o), np.asarray(rows_a), np.asarray(rows_n), done, steps, reached,
+                np.asarray(rewards))
