@@ -95,3 +95,20 @@ def test_cli_generates_a_kitchen_file(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["demos"] == 1
     with h5py.File(out, "r") as f:
         assert f["observations"].shape[1] == 60
+
+
+def test_demo_replay_check_runs_the_decoder_from_reset_on_each_demonstration(files):
+    from client_harness import REPO
+
+    from diar_sim.checks import demo_replay_kitchen
+
+    r = demo_replay_kitchen(str(REPO / "tests" / "fixtures" / "bundles" / "tiny-kitchen"),
+                            str(files["kitchen-mixed"]), demos=2, seed=1)
+    assert r["env_id"] == "kitchen-mixed-v0" and r["targets"] == list(MKBL) and r["demos"] == 2 and r["horizon"] == 20
+    for kind in ("encoder", "state_prior"):
+        s = r["summary"][kind]
+        assert s["score"] == 25 * s["tasks_completed_mean"] and set(s["per_task"]) == set(MKBL)
+        assert [e["demo"] for e in r["episodes"][kind]] == [0, 1]
+        assert all(1 <= e["steps"] <= 280 and set(e["completed"]) <= set(MKBL) for e in r["episodes"][kind])
+    with pytest.raises(SystemExit, match="29-dim observations and 8-dim actions; .* has 60 and 9"):
+        demo_replay_kitchen(str(REPO / "tests" / "fixtures" / "bundles" / "tiny-antmaze"), str(files["kitchen-mixed"]))

@@ -11,6 +11,7 @@
     python -m diar_sim.checks rank --server HOST:PORT --model NAME --bundle DIR --dataset ANTMAZE.hdf5 \
         [--states 48] [--samples 32] [--min-goal-distance 4]
     python -m diar_sim.checks q-latent --bundle DIR --dataset ANTMAZE.hdf5 [--segments 2000]
+    python -m diar_sim.checks demo-replay --bundle DIR --dataset KITCHEN.hdf5 [--demos 10]
 
 * ``skill-replay``: encodes held-out dataset segments with the bundle's encoder (numpy
   re-implementation, :mod:`diar_sim.model_np`), puts the ball at each segment's start state and
@@ -53,6 +54,10 @@
   the path progress the window made, Q with the window's own latent against another window's,
   and V(s_{t+H}) − V(s_t) against progress, per band of distance to the goal; no server, no
   simulation (:mod:`diar_sim.checks.q_latent_antmaze`).
+* ``demo-replay`` (kitchen): can the decoder policy redo a demonstration from its own latents?
+  From D4RL's reset, closed loop in the eval env, a latent every H steps: the encoder's mean of the
+  demonstration's own window k, or the VAE state prior's mean; the tasks each way completes
+  (:mod:`diar_sim.checks.demo_replay_kitchen`).
 * ``value-map``: V(x, y, vx = vy = 0) on a grid over the maze, drawn as a heat-map PNG with the
   walls and the evaluation goal; reports whether V rises toward the goal (Spearman of the cells'
   mean V with minus their shortest-path distance to the goal cell). ``--maze antmaze-*`` does the
@@ -65,6 +70,7 @@
 """
 
 from .cli import main
+from .demo_replay_kitchen import demo_replay_kitchen
 from .execute import execute_skill, held_flags
 from .hold import hold_check
 from .loss_curves import loss_curves
@@ -79,7 +85,8 @@ from .value_map import value_map
 from .value_map_antmaze import value_map_antmaze
 
 __all__ = [
-    "antmaze_skill_replay", "average_ranks", "cell_distances", "cell_of", "execute_skill", "goal_path_distances",
+    "antmaze_skill_replay", "average_ranks", "cell_distances", "cell_of", "demo_replay_kitchen", "execute_skill",
+    "goal_path_distances",
     "held_flags", "hold_check", "loss_curves", "main", "q_latent_antmaze", "rank_check_antmaze", "sampler_check", "skill_replay", "spearman",
     "spearman_with_ties", "value_map", "value_map_antmaze",
 ]

@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 
+from .demo_replay_kitchen import demo_replay_kitchen
 from .hold import hold_check
 from .loss_curves import loss_curves
 from .q_latent_antmaze import q_latent_antmaze
@@ -76,8 +77,15 @@ def main(argv=None) -> int:
     ql.add_argument("--segments", type=int, default=2000)
     ql.add_argument("--seed", type=int, default=0)
     ql.add_argument("--discount", type=float, default=0.995, help="Q/V's per-step discount: qv.gamma (default 0.995), or qv.gamma ** (1 / H) for qv.discount = per_segment")
+    dr = sub.add_parser("demo-replay")
+    dr.add_argument("--bundle", required=True)
+    dr.add_argument("--dataset", required=True, help="a kitchen HDF5 file (its targets pick the eval env's tasks)")
+    dr.add_argument("--demos", type=int, default=10)
+    dr.add_argument("--seed", type=int, default=0, help="seeds the env's observation noise")
     a = ap.parse_args(argv)
-    if a.cmd == "q-latent":
+    if a.cmd == "demo-replay":
+        res = demo_replay_kitchen(a.bundle, a.dataset, a.demos, a.seed)
+    elif a.cmd == "q-latent":
         res = q_latent_antmaze(a.bundle, a.dataset, a.segments, a.seed, a.discount)
     elif a.cmd == "rank":
         res = rank_check_antmaze(a.server, a.model, a.bundle, a.dataset, a.states, a.samples, a.seed,
