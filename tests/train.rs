@@ -358,8 +358,13 @@ fn overrides_and_presets_resolve() {
     assert!(c.apply_override("qv.nope=1").is_err());
     assert!(c.apply_override("qv.steps=\"many\"").is_err());
     assert!(TrainConfig::preset("cpu").is_some() && TrainConfig::preset("gpu").is_none());
-    // The AntMaze presets differ from theirs only in H = 20, the cut at time-outs and the name.
-    for (name, base) in [("cpu-antmaze", TrainConfig::cpu()), ("paper-antmaze", TrainConfig::paper())] {
+    // The AntMaze and Kitchen presets differ from theirs only in H = 20, the cut at time-outs and the name.
+    for (name, base) in [
+        ("cpu-antmaze", TrainConfig::cpu()),
+        ("paper-antmaze", TrainConfig::paper()),
+        ("cpu-kitchen", TrainConfig::cpu()),
+        ("paper-kitchen", TrainConfig::paper()),
+    ] {
         let mut a = TrainConfig::preset(name).unwrap();
         assert_eq!((a.data.horizon, a.data.split), (20, diar::train::config::Split::CutAtTimeouts));
         a.data = base.data.clone();
@@ -367,6 +372,7 @@ fn overrides_and_presets_resolve() {
         assert_eq!(serde_json::to_value(&a).unwrap(), serde_json::to_value(&base).unwrap(), "{name}");
     }
     assert!(TrainConfig::PRESETS.iter().all(|p| TrainConfig::preset(p).is_some()));
+    assert_eq!(TrainConfig::preset("cpu-kitchen").unwrap().name, "diar-kitchen");
 }
 
 #[test]

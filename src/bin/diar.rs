@@ -1,7 +1,7 @@
 //! `diar`: train DIAR models and inspect bundles.
 //!
 //! ```text
-//! diar train {vae|diffusion|qv|all|iql|td3bc} --dataset FILE.hdf5 --out RUN_DIR [--preset paper|cpu|paper-antmaze|cpu-antmaze]
+//! diar train {vae|diffusion|qv|all|iql|td3bc} --dataset FILE.hdf5 --out RUN_DIR [--preset paper|cpu|paper-antmaze|cpu-antmaze|paper-kitchen|cpu-kitchen]
 //!            [--config train.toml] [--resume] [--seed S] [--device cpu|cuda[:N]]
 //!            [--KEY VALUE]... [--set KEY=VALUE]...
 //! diar config [--preset P] [--config train.toml] [--KEY VALUE]... [--set ...] [--format json|toml]

@@ -1,5 +1,5 @@
 //! The presets: the paper's hyper-parameters (Appendix A tables), budgets sized for a 2-core CPU,
-//! and their AntMaze variants (H = 20, cuts at time-outs).
+//! and their AntMaze and Kitchen variants (H = 20, cuts at time-outs).
 
 use super::{BaselineStage, DataConfig, DiffusionStage, ModelsConfig, QvStage, Split, TrainConfig, VaeStage};
 use crate::diffusion::{SamplerConfig, Variance};
@@ -80,8 +80,26 @@ impl TrainConfig {
         c
     }
 
+    /// [`TrainConfig::paper`] with the paper's Kitchen skill length, H = 20 (Appendix A: the
+    /// rest of the settings are the shared ones); windows never cross a demonstration's end
+    /// (its terminal), as for AntMaze.
+    pub fn paper_kitchen() -> Self {
+        Self::for_kitchen(Self::paper())
+    }
+
+    /// [`TrainConfig::cpu`] with Kitchen's H = 20.
+    pub fn cpu_kitchen() -> Self {
+        Self::for_kitchen(Self::cpu())
+    }
+
+    fn for_kitchen(c: Self) -> Self {
+        let mut c = Self::for_antmaze(c);
+        c.name = "diar-kitchen".into();
+        c
+    }
+
     /// The preset names [`TrainConfig::preset`] knows.
-    pub const PRESETS: [&str; 4] = ["paper", "cpu", "paper-antmaze", "cpu-antmaze"];
+    pub const PRESETS: [&str; 6] = ["paper", "cpu", "paper-antmaze", "cpu-antmaze", "paper-kitchen", "cpu-kitchen"];
 
     /// A preset by name (one of [`TrainConfig::PRESETS`]).
     pub fn preset(name: &str) -> Option<Self> {
@@ -90,6 +108,8 @@ impl TrainConfig {
             "cpu" => Some(Self::cpu()),
             "paper-antmaze" => Some(Self::paper_antmaze()),
             "cpu-antmaze" => Some(Self::cpu_antmaze()),
+            "paper-kitchen" => Some(Self::paper_kitchen()),
+            "cpu-kitchen" => Some(Self::cpu_kitchen()),
             _ => None,
         }
     }
