@@ -175,3 +175,37 @@ def small_antmaze_file(tmp_path_factory, name: str, rows: int) -> Path:
                            log=io.StringIO())
     assert res["complete"]
     return out
+
+
+def fixture_server(name: str):
+    """A generator for a module fixture: ``diar-server`` over the maze2d tiny bundle and a copy
+    of the committed fixture bundle ``tests/fixtures/bundles/<name>``; yields the server, then
+    stops it and removes its models."""
+    src = REPO / "tests" / "fixtures" / "bundles" / name
+    if not (src / "manifest.json").is_file():
+        missing(f"no {name} test bundle at {src}")
+    models = models_dir()  # the maze2d "tiny" bundle too, for the refusal tests
+    shutil.copytree(src, models / name)
+    srv = start_server(models=models)
+    try:
+        yield srv
+    finally:
+        srv.stop()
+        shutil.rmtree(models, ignore_errors=True)
+
+
+def run_eval(srv, tmp_path, name: str, *args, env: str, model: str, ok: bool = True):
+    """``python -m diar_sim.evaluate`` against ``srv`` (4 samples per plan, quiet, JSON to
+    ``tmp_path/<name>.json``). ``ok``: assert success and return (result, stdout); else return the
+    finished process."""
+    import json
+    import sys
+
+    out = tmp_path / f"{name}.json"
+    cmd = [sys.executable, "-m", "diar_sim.evaluate", "--server", srv.addr, "--env", env, "--model", model,
+           "--out", str(out), "--quiet", "--num-samples", "4", *args]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
+    if not ok:
+        return p
+    assert p.returncode == 0, p.stdout + p.stderr
+    return json.loads(out.read_text()), p.stdout

@@ -2,11 +2,6 @@
 serving the AntMaze-shaped fixture bundle (random weights, 29 in, 8 out, H = 20); and the vector
 path's termination handling on fake envs."""
 
-import json
-import shutil
-import subprocess
-import sys
-
 import client_harness
 import numpy as np
 import pytest
@@ -15,30 +10,14 @@ client_harness.need_module("grpc", "grpcio is not installed (pip install 'diar-s
 from diar_sim import evaluate  # noqa: E402
 from diar_sim.evaluation.runner import step_vector  # noqa: E402
 
-ANT_FIXTURE = client_harness.REPO / "tests" / "fixtures" / "bundles" / "tiny-antmaze"
-
 
 @pytest.fixture(scope="module")
 def server():
-    if not (ANT_FIXTURE / "manifest.json").is_file():
-        client_harness.missing(f"no AntMaze test bundle at {ANT_FIXTURE}")
-    models = client_harness.models_dir()  # the maze2d "tiny" bundle, for the refusal test
-    shutil.copytree(ANT_FIXTURE, models / "tiny-antmaze")
-    srv = client_harness.start_server(models=models)
-    yield srv
-    srv.stop()
-    shutil.rmtree(models, ignore_errors=True)
+    yield from client_harness.fixture_server("tiny-antmaze")
 
 
 def _eval(srv, tmp_path, name, *args, env="antmaze-umaze", model="tiny-antmaze", ok=True):
-    out = tmp_path / f"{name}.json"
-    cmd = [sys.executable, "-m", "diar_sim.evaluate", "--server", srv.addr, "--env", env, "--model", model,
-           "--out", str(out), "--quiet", "--num-samples", "4", *args]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
-    if not ok:
-        return p
-    assert p.returncode == 0, p.stdout + p.stderr
-    return json.loads(out.read_text()), p.stdout
+    return client_harness.run_eval(srv, tmp_path, name, *args, env=env, model=model, ok=ok)
 
 
 def _check(res, steps=30, episodes=2, seeds=2):

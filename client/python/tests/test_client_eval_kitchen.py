@@ -1,41 +1,20 @@
 """diar-eval --env kitchen-...: D4RL's kitchen eval env (MuJoCo Franka) through a real diar-server
 serving the kitchen-shaped fixture bundle (random weights, 60 in, 9 out, H = 20)."""
 
-import json
-import shutil
-import subprocess
-import sys
-
 import client_harness
 import pytest
 
 client_harness.need_module("grpc", "grpcio is not installed (pip install 'diar-sim[client]')")
 from diar_sim import evaluate  # noqa: E402
 
-KITCHEN_FIXTURE = client_harness.REPO / "tests" / "fixtures" / "bundles" / "tiny-kitchen"
-
 
 @pytest.fixture(scope="module")
 def server():
-    if not (KITCHEN_FIXTURE / "manifest.json").is_file():
-        client_harness.missing(f"no kitchen test bundle at {KITCHEN_FIXTURE}")
-    models = client_harness.models_dir()  # also holds the maze2d "tiny" bundle, for the refusal test
-    shutil.copytree(KITCHEN_FIXTURE, models / "tiny-kitchen")
-    srv = client_harness.start_server(models=models)
-    yield srv
-    srv.stop()
-    shutil.rmtree(models, ignore_errors=True)
+    yield from client_harness.fixture_server("tiny-kitchen")
 
 
 def _eval(srv, tmp_path, name, *args, env="kitchen-complete", model="tiny-kitchen", ok=True):
-    out = tmp_path / f"{name}.json"
-    cmd = [sys.executable, "-m", "diar_sim.evaluate", "--server", srv.addr, "--env", env, "--model", model,
-           "--out", str(out), "--quiet", "--num-samples", "4", *args]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
-    if not ok:
-        return p
-    assert p.returncode == 0, p.stdout + p.stderr
-    return json.loads(out.read_text()), p.stdout
+    return client_harness.run_eval(srv, tmp_path, name, *args, env=env, model=model, ok=ok)
 
 
 def _check(res, env="kitchen-complete-v0", steps=30, episodes=2, seeds=2):
