@@ -12,7 +12,7 @@ the fingers open along world x; ``HOME_ROT`` is that orientation.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -42,13 +42,12 @@ HOME_ROT = _orthonormal(HOME_ROT)
 
 @dataclass
 class Style:
-    """One demonstration's variation: a random offset per waypoint (metres, std), a speed scale
-    for the controller and a pause length range (steps)."""
+    """One demonstration's variation: a random offset per waypoint (metres, std) and a speed scale
+    for the controller."""
 
     rng: np.random.Generator
     jitter: float = 0.01
     speed: float = 1.0
-    pause: tuple[int, int] = (2, 6)
 
     def offset(self, scale: float = 1.0) -> np.ndarray:
         return self.rng.normal(0.0, self.jitter * scale, size=3)
@@ -56,9 +55,6 @@ class Style:
     def gains(self, scale: float = 1.0) -> kc.Gains:
         """The controller's gains, the speed cap scaled by ``scale`` (a skill's careful phases)."""
         return kc.Gains(v_max=0.8 * self.speed * scale, kp_pos=9.0 * min(1.3, max(0.7, self.speed)))
-
-    def pause_steps(self) -> int:
-        return int(self.rng.integers(self.pause[0], self.pause[1] + 1))
 
 
 @dataclass
@@ -68,7 +64,6 @@ class Scene:
     model: mujoco.MjModel
     data: mujoco.MjData
     style: Style
-    log: list = field(default_factory=list)
 
     def site(self, name: str) -> np.ndarray:
         return self.data.site(name).xpos.copy()
