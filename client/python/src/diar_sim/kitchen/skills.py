@@ -80,18 +80,16 @@ class Scene:
 
     # -- motion primitives (generators of commands) --
     def move(self, target, rot, grip="open", tol=0.015, max_steps=60, settle=0.05, speed=1.0):
-        """Toward ``target`` (a point, or a callable giving one each step) until within ``tol`` m,
-        or stalled within ``settle`` m of it (a contact holds the hand back), or ``max_steps``."""
+        """Toward ``target`` until within ``tol`` m, or stalled within ``settle`` m of it (a contact
+        holds the hand back), or ``max_steps``."""
         last = self.ee()
         for _ in range(max_steps):
-            p = target() if callable(target) else target
-            r = rot() if callable(rot) else rot
             ee = self.ee()
-            err = np.linalg.norm(p - ee)
+            err = np.linalg.norm(target - ee)
             if err < tol or (err < settle and np.linalg.norm(ee - last) < 0.003):
                 return
             last = ee
-            yield p, r, grip, speed
+            yield target, rot, grip, speed
 
     def approach(self, pre, rot, grip, clear_y=0.35):
         """To the pre-grasp point ``pre``; a hand deep in the scene (world y beyond ``clear_y``)
@@ -105,9 +103,21 @@ class Scene:
 
     def hold(self, target, rot, grip, steps):
         for _ in range(steps):
-            p = target() if callable(target) else target
-            r = rot() if callable(rot) else rot
-            yield p, r, grip, 1.0
+            yield target, rot, grip, 1.0
+
+    def drive_joint(self, joint: int, goal: float, min_progress: float, max_steps: int, command):
+        """Commands ``command(angle)`` (a ``(position, rotation)`` pair for the joint's current
+        angle) with the fingers closed, until joint ``joint`` (a qpos index, driven toward negative
+        angles) reaches ``goal``, or has gained less than ``min_progress`` rad over 6 steps (it
+        stalled), or ``max_steps``."""
+        history = [self.qpos(joint)]
+        for _ in range(max_steps):
+            a = self.qpos(joint)
+            history.append(a)
+            if a <= goal or (len(history) > 8 and history[-7] - a < min_progress):
+                return
+            pos, rot = command(a)
+            yield pos, rot, "close", 1.0
 
 
 def _yaw(rot: np.ndarray, theta: float) -> np.ndarray:
@@ -116,7 +126,8 @@ def _yaw(rot: np.ndarray, theta: float) -> np.ndarray:
 
 def microwave(s: Scene):
     """Open the microwave: grasp the vertical handle bar from the front, then walk the grasp along
-    the door's arc (the end effector turning with the door) to past -0.75 rad, release, back off."""
+    the door's arc (the end effector turning with the door) to a drawn angle in [-0.8, -0.62] rad
+    or until the door stops, release, back off."""
     o = s.style.offset
     bar = s.site("microhandle_site") + np.array([0.0, 0.0, 0.02]) + o(0.5) * np.array([0.3, 0, 1])
     yield from s.approach(bar + np.array([0.0, -0.15, 0.0]), HOME_ROT, "open")
@@ -126,14 +137,12 @@ def microwave(s: Scene):
     arm = bar - hinge  # handle relative to the hinge at the current angle
     a0 = s.qpos(22)
     goal = s.style.rng.uniform(-0.8, -0.62)
-    history = [a0]
-    for _ in range(90):
-        a = s.qpos(22)
-        history.append(a)
-        if a <= goal or (len(history) > 8 and history[-7] - a < 0.015):
-            break
+
+    def along_arc(a):  # the handle 0.1 rad ahead of the door (not past the goal), the hand turned with it
         lead = max(goal - 0.05, a - 0.1)
-        yield hinge + kc.rot_z(lead - a0) @ arm, _yaw(HOME_ROT, lead - a0), "close", 1.0
+        return hinge + kc.rot_z(lead - a0) @ arm, _yaw(HOME_ROT, lead - a0)
+
+    yield from s.drive_joint(22, goal, 0.015, 90, along_arc)
     a = s.qpos(22)
     p = hinge + kc.rot_z(a - a0) @ arm
     yield from s.hold(p, _yaw(HOME_ROT, a - a0), "open", 3)
@@ -173,23 +182,18 @@ def light_switch(s: Scene):
     yield from _retreat(s, HOME_ROT, "close")
 
 
-#: The hand pointing straight down (its z axis along world -z) with the fingers closing along
-#: world y: a top grasp of a bar that runs along world x, such as the kettle's handle.
-TOP_ROT = np.array([[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]]).T
-
-
 def kettle(s: Scene):
-    """Move the kettle from the bottom-left burner to the top-left one: the open hand (both fingertips) against
-    the middle of its front face, then pushed straight back (world +y) over the stove top until
-    the kettle stands at the goal's (x, y), and drawn back out."""
+    """Move the kettle from the bottom-left burner to the top-left one: the open hand (both
+    fingertips) against the middle of its front face, then pushed straight back (world +y) over
+    the stove top until the kettle stands at the goal's (x, y), and drawn back out."""
     o = s.style.offset
     root = s.data.body("kettleroot").xpos.copy()
     goal = np.array(km.ELEMENT_GOALS["kettle"][:3])
     height = 1.70 + s.style.rng.uniform(-0.02, 0.02)
     face = np.array([root[0], root[1] - 0.15, height]) + o() * np.array([1.0, 0.0, 0.0])
     # Only the fingers kept level (the full orientation cannot reach the push's far end); a hand
-    # left turned by the previous skill (the arm in another posture) is first brought back to the reset
-    # heading, high and in front.
+    # left turned by the previous skill (the arm in another posture) is first brought back to the
+    # reset heading, high and in front.
     if np.linalg.norm(kc.rotation_error(kc.ee_rot(s.data), HOME_ROT)) > 0.15:
         yield from s.move(np.array([face[0], 0.15, 1.9]), HOME_ROT, "open", tol=0.05, max_steps=20, settle=0.1)
     yield from s.approach(face + np.array([0.0, -0.06, 0.0]), UPRIGHT, "open")
@@ -202,7 +206,8 @@ def kettle(s: Scene):
 
 def _knob(s: Scene, site: str, joint: int):
     """Turn a burner knob: grasp it from the front (the fingers across its thin grip), roll the
-    hand about the knob's axis (world y) until the knob passes -0.85 rad or stops, let go."""
+    hand about the knob's axis (world y) until the knob reaches a drawn angle in [-1.0, -0.8] rad
+    or stops, let go."""
     o = s.style.offset
     k = s.site(site) + o(0.3) * np.array([0.3, 0.0, 0.3])
     yield from s.approach(k + np.array([0.0, -0.12, 0.0]), HOME_ROT, "open")
@@ -211,14 +216,11 @@ def _knob(s: Scene, site: str, joint: int):
     yield from s.move(k + np.array([0.0, 0.01, 0.0]), HOME_ROT, "open", tol=0.012, max_steps=25)
     yield from s.hold(k + np.array([0.0, 0.01, 0.0]), HOME_ROT, "close", 4)
     goal = s.style.rng.uniform(-1.0, -0.8)
-    history = [s.qpos(joint)]
-    for _ in range(50):
-        a = s.qpos(joint)
-        history.append(a)
-        if a <= goal or (len(history) > 8 and history[-7] - a < 0.02):
-            break
-        roll = -max(goal, a - 0.3)  # lead the knob by 0.3 rad (not past the goal); it turns negative as the hand rolls
-        yield k + np.array([0.0, 0.01, 0.0]), kc.rot_axis((0.0, 1.0, 0.0), roll) @ HOME_ROT, "close", 1.0
+
+    def rolled(a):  # lead the knob by 0.3 rad (not past the goal); it turns negative as the hand rolls
+        return k + np.array([0.0, 0.01, 0.0]), kc.rot_axis((0.0, 1.0, 0.0), -max(goal, a - 0.3)) @ HOME_ROT
+
+    yield from s.drive_joint(joint, goal, 0.02, 50, rolled)
     a = s.qpos(joint)
     yield from s.hold(k + np.array([0.0, 0.01, 0.0]), kc.rot_axis((0.0, 1.0, 0.0), -a) @ HOME_ROT, "open", 3)
     yield from _retreat(s, kc.rot_axis((0.0, 1.0, 0.0), -a) @ HOME_ROT, "open")
