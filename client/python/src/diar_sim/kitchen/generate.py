@@ -24,14 +24,15 @@ the number of the file's targets satisfied (within 0.3) in the post-step noisy o
 Seeds: demonstration ``i`` draws everything from ``default_rng([seed, i, crc32(pool)])``, so
 demonstrations are independent and a resumed run writes the same bytes. Resumability:
 demonstrations in chunks of ``chunk_demos``, each saved to ``<out>.parts/chunk_NNNN.npz``
-(temporary name + rename); an existing chunk is not recomputed. The HDF5 file is written
-(temporary file + rename) once every chunk exists.
+(temporary name + rename) with its rows' rewards already labelled; an existing chunk is not
+recomputed. The HDF5 file is written (temporary file + rename) once every chunk exists.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import time
 import zlib
 from pathlib import Path
@@ -75,18 +76,18 @@ def relabel(next_observations: np.ndarray, targets) -> np.ndarray:
 
 
 def _chunk(task: KitchenTask, seed: int, first: int, count: int, noise: float) -> dict:
-    obs, nxt, act, demo, seqs, reached, done = [], [], [], [], [], [], []
+    obs, rewards, act, demo, seqs, reached, done = [], [], [], [], [], [], []
     for i in range(first, first + count):
         rng = demo_rng(seed, i, task.data)
         d = run_demo(demo_sequence(task, rng), rng, action_noise=noise)
         obs.append(d.observations)
-        nxt.append(d.next_observations)
+        rewards.append(relabel(d.next_observations, task.targets))
         act.append(d.actions)
         demo.append(np.full(len(d), i, dtype=np.int32))
         seqs.append("|".join(d.sequence))
         reached.append(d.skill_reached)
         done.append("|".join(d.completed))
-    return {"observations": np.concatenate(obs), "next_observations": np.concatenate(nxt),
+    return {"observations": np.concatenate(obs), "rewards": np.concatenate(rewards),
             "actions": np.concatenate(act), "demo": np.concatenate(demo), "sequences": np.array(seqs),
             "reached": np.array(reached, dtype=bool), "completed": np.array(done)}
 
@@ -129,8 +130,6 @@ def generate_kitchen(out, env: str, demos: int | None = None, seed: int = 0, noi
     parts = Path(f"{out}.parts")
     ident = {"format": FORMAT, "env": task.d4rl_env_id, "demos": n, "seed": seed, "noise": noise, "chunk_demos": chunk_demos}
     if force:
-        import shutil
-
         shutil.rmtree(parts, ignore_errors=True)
         out.unlink(missing_ok=True)
     if out.exists():
@@ -168,8 +167,6 @@ def generate_kitchen(out, env: str, demos: int | None = None, seed: int = 0, noi
     stats = dataset_stats(task, chunks)
     stats["seconds_this_run"] = round(time.perf_counter() - t0, 1)
     _write(out, task, chunks, ident, stats)
-    import shutil
-
     shutil.rmtree(parts, ignore_errors=True)
     return {"complete": True, **stats}
 
@@ -177,7 +174,6 @@ def generate_kitchen(out, env: str, demos: int | None = None, seed: int = 0, noi
 def _write(out: Path, task: KitchenTask, chunks: list[dict], ident: dict, stats: dict) -> None:
     obs = np.concatenate([c["observations"] for c in chunks]).astype(np.float32)
     obs[:, km.N_STATE:] = km.goal_vector(task.targets)
-    nxt = np.concatenate([c["next_observations"] for c in chunks])
     demo = np.concatenate([c["demo"] for c in chunks])
     terminals = np.zeros(len(demo), dtype=bool)
     terminals[:-1] = demo[1:] != demo[:-1]
@@ -186,7 +182,7 @@ def _write(out: Path, task: KitchenTask, chunks: list[dict], ident: dict, stats:
     with h5py.File(tmp, "w") as f:
         f.create_dataset("observations", data=obs)
         f.create_dataset("actions", data=np.concatenate([c["actions"] for c in chunks]).astype(np.float32))
-        f.create_dataset("rewards", data=relabel(nxt, task.targets))
+        f.create_dataset("rewards", data=np.concatenate([c["rewards"] for c in chunks]))
         f.create_dataset("terminals", data=terminals)
         f.create_dataset("timeouts", data=np.zeros(len(demo), dtype=bool))
         f.create_dataset("infos/demo", data=demo)
