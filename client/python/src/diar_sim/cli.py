@@ -9,6 +9,7 @@ import sys
 from .antmaze.gait import GAITS as _GAITS
 from .antmaze.tasks import TASKS as _ANTMAZE_TASKS
 from .kitchen.tasks import TASKS as _KITCHEN_TASKS
+from .kitchen.tasks import is_kitchen_id
 from .mazes import MAZES
 
 _ANTMAZE_CHOICES = [n for t in _ANTMAZE_TASKS for n in (t, t[:-3])]
@@ -16,7 +17,7 @@ _KITCHEN_CHOICES = [n for t in _KITCHEN_TASKS for n in (t, t[:-3])]
 
 
 def _generate(args) -> int:
-    if args.env is not None and args.env.startswith("kitchen-"):
+    if args.env is not None and is_kitchen_id(args.env):
         return _generate_kitchen(args)
     if args.env is not None:
         return _generate_antmaze(args)
@@ -87,7 +88,7 @@ def _plot_dataset(args) -> int:
 
 
 def _reference_score(args) -> int:
-    if args.env and args.env.startswith("kitchen-"):
+    if args.env and is_kitchen_id(args.env):
         from .kitchen.reference import kitchen_reference_score
 
         kw = {} if args.noise is None else {"noise": args.noise}

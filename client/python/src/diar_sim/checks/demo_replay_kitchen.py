@@ -23,6 +23,7 @@ import numpy as np
 from ..kitchen.env import KitchenEnv
 from ..kitchen.model import MAX_EPISODE_STEPS
 from ..model_np import Bundle
+from .segments import dataset_windows
 
 
 def _episode(b: Bundle, env: KitchenEnv, seed: int, latent_for) -> tuple[list[str], int]:
@@ -60,7 +61,7 @@ def demo_replay_kitchen(bundle: str, dataset: str, demos: int = 10, seed: int = 
 
         def from_encoder(k, s, rows=rows):
             lo = rows[0] + min(k * h, len(rows) - h)
-            return b.encode(b.normalize(obs[lo : lo + h])[None], act[lo : lo + h][None])[0][0]
+            return b.encode(*dataset_windows(b, obs, act, [lo]))[0][0]
 
         def from_prior(k, s):
             return b.state_prior(b.normalize(s))[0]
