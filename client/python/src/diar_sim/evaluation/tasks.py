@@ -1,6 +1,6 @@
 """What ``diar-eval`` needs to know about an evaluation env: an :class:`EvalTask`.
 
-Two families, one description each:
+Three families, one description each:
 
 * **maze2d** (``maze2d-{umaze,medium,large}[-v1]``, :mod:`diar_sim.envs`): fixed goal, never
   terminates, 300 / 600 / 800 steps, return = steps within 0.5 of the goal, normalised with
