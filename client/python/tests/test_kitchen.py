@@ -153,6 +153,40 @@ def test_each_scripted_skill_completes_its_subtask_from_the_reset_state(element)
     np.testing.assert_array_equal(d.observations[1:], d.next_observations[:-1])
 
 
+def test_the_microwave_is_let_go_at_a_door_angle_not_by_the_stall_detector(monkeypatch):
+    """The release must be a function of the state a policy sees: the door's angle within
+    ``MICROWAVE_GOAL``, not "the door stopped moving for 6 steps" (the skill's fallback), which a
+    Markov policy cannot observe (a decoder trained on stall-ended drives held the handle)."""
+    from diar_sim.kitchen import skills as ks
+    from diar_sim.kitchen.demos import run_demo
+    from diar_sim.kitchen.generate import demo_rng
+
+    ends = []
+    drive = ks.Scene.drive_joint
+
+    def recorded(self, joint, goal, *args):
+        yield from drive(self, joint, goal, *args)
+        ends.append(self.qpos(joint) <= goal)
+
+    monkeypatch.setattr(ks.Scene, "drive_joint", recorded)
+    done = [("microwave" in run_demo(("microwave",), demo_rng(0, i, "complete"), max_steps=110).completed)
+            for i in range(8)]
+    assert len(ends) == 8 and sum(ends) >= 7, ends
+    assert all(done)
+
+
+def test_complete_demonstrations_do_all_four_targets():
+    """The kettle is pushed off its centre line (a centred push turned it past the threshold in
+    a quarter of the demonstrations): the complete data's demonstrations all do their four tasks."""
+    from diar_sim.kitchen.demos import run_demo
+    from diar_sim.kitchen.generate import demo_rng
+
+    for i in range(4, 8):  # the centred push turned the kettle too far in demonstrations 4, 6 and 7
+        d = run_demo(MKLS, demo_rng(0, i, "complete"))
+        assert d.completed == list(MKLS), (i, d.completed)
+        assert len(d) < 320
+
+
 def test_reference_score_runs_the_demonstrator_under_the_eval_protocol():
     from diar_sim.kitchen.reference import kitchen_reference_score
 

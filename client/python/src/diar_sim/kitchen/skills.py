@@ -124,9 +124,16 @@ def _yaw(rot: np.ndarray, theta: float) -> np.ndarray:
     return kc.rot_z(theta) @ rot
 
 
+#: The microwave door's drawn end angle (rad, qpos 22). The arc stalls around -0.48 to -0.57
+#: (measured), so a goal beyond that is only ever ended by the stall detector, which looks at the
+#: door's recent history: a decision a Markov policy cannot see. Inside this range the release is
+#: decided by the door's angle; the task counts from -0.45 (0.3 from D4RL's -0.75).
+MICROWAVE_GOAL = (-0.50, -0.47)
+
+
 def microwave(s: Scene):
     """Open the microwave: grasp the vertical handle bar from the front, then walk the grasp along
-    the door's arc (the end effector turning with the door) to a drawn angle in [-0.8, -0.62] rad
+    the door's arc (the end effector turning with the door) to a drawn angle in ``MICROWAVE_GOAL``
     or until the door stops, release, back off."""
     o = s.style.offset
     bar = s.site("microhandle_site") + np.array([0.0, 0.0, 0.02]) + o(0.5) * np.array([0.3, 0, 1])
@@ -136,10 +143,10 @@ def microwave(s: Scene):
     hinge, _ = s.joint_frame("microwave")
     arm = bar - hinge  # handle relative to the hinge at the current angle
     a0 = s.qpos(22)
-    goal = s.style.rng.uniform(-0.8, -0.62)
+    goal = s.style.rng.uniform(MICROWAVE_GOAL[0], MICROWAVE_GOAL[1])
 
-    def along_arc(a):  # the handle 0.1 rad ahead of the door (not past the goal), the hand turned with it
-        lead = max(goal - 0.05, a - 0.1)
+    def along_arc(a):  # the handle 0.1 rad ahead of the door, the hand turned with it
+        lead = a - 0.1
         return hinge + kc.rot_z(lead - a0) @ arm, _yaw(HOME_ROT, lead - a0)
 
     yield from s.drive_joint(22, goal, 0.015, 90, along_arc)
@@ -190,7 +197,9 @@ def kettle(s: Scene):
     root = s.data.body("kettleroot").xpos.copy()
     goal = np.array(km.ELEMENT_GOALS["kettle"][:3])
     height = 1.70 + s.style.rng.uniform(-0.02, 0.02)
-    face = np.array([root[0], root[1] - 0.15, height]) + o() * np.array([1.0, 0.0, 0.0])
+    # 1.5 cm left of the kettle's centre: a centred push turns it (its yaw drifts past the 0.3
+    # threshold in a quarter of the demonstrations, measured); from there it slides straight.
+    face = np.array([root[0] - 0.015, root[1] - 0.15, height]) + o() * np.array([1.0, 0.0, 0.0])
     # Only the fingers kept level (the full orientation cannot reach the push's far end); a hand
     # left turned by the previous skill (the arm in another posture) is first brought back to the
     # reset heading, high and in front.
