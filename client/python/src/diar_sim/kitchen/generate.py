@@ -57,7 +57,10 @@ POOL_SEQUENCES: tuple[tuple[str, ...], ...] = (
 )
 DEFAULT_DEMOS = {"complete": 19, "pool": 600}
 ACTION_NOISE = 0.05
-FORMAT = "diar-kitchen-1"
+#: Part of a file's identity: a file or a partial run made by other skills is not taken for this
+#: one. 2: the microwave let go at a door angle, the kettle pushed off centre (the skills of 1
+#: made other demonstrations from the same seeds).
+FORMAT = "diar-kitchen-2"
 
 
 def demo_sequence(task: KitchenTask, rng: np.random.Generator) -> tuple[str, ...]:
