@@ -143,7 +143,7 @@ def microwave(s: Scene):
     hinge, _ = s.joint_frame("microwave")
     arm = bar - hinge  # handle relative to the hinge at the current angle
     a0 = s.qpos(22)
-    goal = s.style.rng.uniform(MICROWAVE_GOAL[0], MICROWAVE_GOAL[1])
+    goal = s.style.rng.uniform(*MICROWAVE_GOAL)
 
     def along_arc(a):  # the handle 0.1 rad ahead of the door, the hand turned with it
         lead = a - 0.1
@@ -191,8 +191,9 @@ def light_switch(s: Scene):
 
 def kettle(s: Scene):
     """Move the kettle from the bottom-left burner to the top-left one: the open hand (both
-    fingertips) against the middle of its front face, then pushed straight back (world +y) over
-    the stove top until the kettle stands at the goal's (x, y), and drawn back out."""
+    fingertips) against its front face, 1.5 cm left of the middle, then pushed straight back
+    (world +y) over the stove top until the kettle stands at the goal's (x, y), and drawn back
+    out."""
     o = s.style.offset
     root = s.data.body("kettleroot").xpos.copy()
     goal = np.array(km.ELEMENT_GOALS["kettle"][:3])
