@@ -232,6 +232,15 @@ fn logged(dir: &Path, stage: &str) -> Vec<serde_json::Map<String, serde_json::Va
     rows
 }
 
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+/// The step-loop seconds `summary.json` records for `stage`.
+fn seconds(dir: &Path, stage: &str) -> f64 {
+    summary(dir)[stage]["seconds"].as_f64().unwrap()
+}
+
 fn same_tensors(a: &Path, b: &Path) {
     let (a_t, b_t) = (load_tensors(a), load_tensors(b));
     assert_eq!(a_t.len(), b_t.len(), "{}", a.display());
@@ -260,7 +269,19 @@ fn every_stage_resumed_half_way_logs_the_same_losses_and_weights_as_a_straight_r
     ] {
         run(&cfg, &data, straight.path(), stage, false).unwrap();
         run(&half, &data, split.path(), stage, false).unwrap();
+        // The half run's checkpoint keeps the step loop's seconds so far...
+        let state: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(split.path().join(format!("checkpoints/{name}/state.json"))).unwrap()).unwrap();
+        let half_seconds = state["seconds"].as_f64().unwrap();
+        assert!(half_seconds > 0.0, "{name}: {state}");
         run(&cfg, &data, split.path(), stage, true).unwrap();
+        // ...and the resumed run's summary counts them with its own.
+        let resumed_seconds = seconds(split.path(), name);
+        assert!(resumed_seconds > half_seconds, "{name}: {resumed_seconds} s after the resume, {half_seconds} s before it");
+        // ...and resuming a finished stage trains nothing and keeps the summary it had.
+        let before = summary(split.path())[name].clone();
+        run(&cfg, &data, split.path(), stage, true).unwrap();
+        assert_eq!(summary(split.path())[name], before, "{name}: a finished stage's summary was rewritten");
         let (a, b) = (logged(straight.path(), name), logged(split.path(), name));
         assert_eq!(a.last().unwrap()["step"], 20, "{name}");
         assert_eq!(a, b, "{name}: the resumed run logged other values");

@@ -28,6 +28,10 @@ pub struct CheckpointState {
     pub best_step: Option<u64>,
     /// Stage-specific extras (e.g. PER's max priority).
     pub extra: serde_json::Value,
+    /// Seconds the step loop ran for the steps done, summed over every invocation that took
+    /// them (0 in checkpoints written before this field existed).
+    #[serde(default)]
+    pub seconds: f64,
 }
 
 /// Saves tensors (safetensors, any device) atomically.

@@ -24,6 +24,8 @@ pub struct StageOutcome {
     pub weights: HashMap<String, HashMap<String, Tensor>>,
     /// Stage summary (steps, losses, timings, checks).
     pub summary: serde_json::Value,
+    /// Optimiser steps this invocation took (0 when a resumed stage was already finished).
+    pub steps_run: u64,
 }
 
 /// Which stages to train.
@@ -118,7 +120,11 @@ pub fn train(cfg: &TrainConfig, data: &Dataset, opts: &TrainOptions, progress: &
         for (name, w) in &o.weights {
             save_tensors(&run.weights(name), w)?;
         }
-        summary[stage] = o.summary;
+        // A resumed stage that was already finished keeps the summary of the run that trained it
+        // (its timings, and checks that ran on the same weights).
+        if o.steps_run > 0 || !summary[stage].is_object() {
+            summary[stage] = o.summary;
+        }
         write_json(&summary_path, summary)?;
         plot_stage(&run, stage, progress);
         write_bundle(&cfg, &run, &stats, data, &opts.dataset_name, summary)

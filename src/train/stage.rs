@@ -104,20 +104,25 @@ pub struct StageRun {
     /// The kept weights by network: the best evaluation's where the stage keeps them and has
     /// them, else the last step's.
     pub weights: HashMap<String, HashMap<String, Tensor>>,
-    /// When the step loop began.
+    /// When this invocation's step loop began.
     pub started: Instant,
+    /// Steps this invocation took (0: the checkpoint was already at the last step).
+    pub steps_run: u64,
+    /// Step-loop seconds of the steps before this invocation (from the checkpoint).
+    pub seconds_before: f64,
 }
 
 impl StageRun {
     /// The stage outcome with the summary fields every stage reports (`steps`, `best_step`,
-    /// `seconds`, `device`) added to `summary`, the best evaluation under `best_key`.
+    /// `seconds`, `device`) added to `summary`, the best evaluation under `best_key`. `seconds`
+    /// is the step loop's time over every invocation that took the steps, not just this one.
     pub fn outcome(self, best_key: &str, mut summary: serde_json::Value, device: &Device) -> StageOutcome {
         summary["steps"] = self.state.step.into();
         summary[best_key] = self.state.best_val.into();
         summary["best_step"] = self.state.best_step.into();
-        summary["seconds"] = self.started.elapsed().as_secs_f64().into();
+        summary["seconds"] = (self.seconds_before + self.started.elapsed().as_secs_f64()).into();
         summary["device"] = device_name(device).into();
-        StageOutcome { weights: self.weights, summary }
+        StageOutcome { weights: self.weights, summary, steps_run: self.steps_run }
     }
 }
 
@@ -159,6 +164,7 @@ pub fn run_stage<S: Stage>(ctx: &mut StageContext<'_>, stage: &mut S) -> Result<
     let mut log = MetricsLog::open(&ctx.run.metrics(S::NAME), state.step)?;
     ctx.progress.stage_start(S::NAME, cadence.total, state.step);
     let started = Instant::now();
+    let (first_step, seconds_before) = (state.step, state.seconds);
     while state.step < cadence.total {
         let mut metrics = stage.step(state.step, &mut rng)?;
         state.step += 1;
@@ -184,6 +190,7 @@ pub fn run_stage<S: Stage>(ctx: &mut StageContext<'_>, stage: &mut S) -> Result<
         ctx.progress.step(state.step, &metrics);
         if due(cadence.checkpoint_every) {
             state.rng_word_pos = rng.get_word_pos();
+            state.seconds = seconds_before + started.elapsed().as_secs_f64();
             let (tensors, extra) = stage.extra_state()?;
             state.extra = extra;
             save_checkpoint(&ckpt, &stage.parts(), &tensors, &state)?;
@@ -198,5 +205,5 @@ pub fn run_stage<S: Stage>(ctx: &mut StageContext<'_>, stage: &mut S) -> Result<
         let w = if use_best { load_tensors(&best_path(name), ctx.device)? } else { varmap_tensors(vm) };
         weights.insert(name.to_string(), w);
     }
-    Ok(StageRun { state, weights, started })
+    Ok(StageRun { steps_run: state.step - first_step, state, weights, started, seconds_before })
 }
