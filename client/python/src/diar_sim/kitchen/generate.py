@@ -59,14 +59,8 @@ DEFAULT_DEMOS = {"complete": 19, "pool": 600}
 ACTION_NOISE = 0.05
 #: Part of a file's identity: a file or a partial run made by other skills is not taken for this
 #: one. 2: the microwave let go at a door angle, the kettle pushed off centre (the skills of 1
-#: made other demonstrations from the same seeds). 3: phases end on the observed state (the kettle
-#: pushed until it stands at the goal, the light switch and slide door pushed to an angle or
-#: opening, retreats to a distance from what the hand worked on), the kettle pushed 2 cm left of
-#: its middle, and a complete demonstration that misses a target drawn again.
-FORMAT = "diar-kitchen-3"
-#: Draws a ``kitchen-complete`` demonstration may take to do its four targets (D4RL's complete
-#: folder holds demonstrations that did them); the last draw is kept whatever it did.
-COMPLETE_ATTEMPTS = 6
+#: made other demonstrations from the same seeds).
+FORMAT = "diar-kitchen-2"
 
 
 def demo_sequence(task: KitchenTask, rng: np.random.Generator) -> tuple[str, ...]:
@@ -75,23 +69,8 @@ def demo_sequence(task: KitchenTask, rng: np.random.Generator) -> tuple[str, ...
     return POOL_SEQUENCES[int(rng.integers(len(POOL_SEQUENCES)))]
 
 
-def demo_rng(seed: int, index: int, pool: str, attempt: int = 0) -> np.random.Generator:
-    """Demonstration ``index``'s generator; ``attempt`` > 0 for a complete demonstration drawn
-    again (attempt 0 is the first draw's stream)."""
-    key = [seed, index, zlib.crc32(pool.encode())]
-    return np.random.default_rng(key if attempt == 0 else key + [attempt])
-
-
-def draw_demo(task: KitchenTask, seed: int, index: int, noise: float):
-    """Demonstration ``index`` of ``task``'s file, and the draws it took: a complete one is drawn
-    again (up to :data:`COMPLETE_ATTEMPTS`) until it does all four targets."""
-    attempts = COMPLETE_ATTEMPTS if task.data == "complete" else 1
-    for k in range(attempts):
-        rng = demo_rng(seed, index, task.data, k)
-        d = run_demo(demo_sequence(task, rng), rng, action_noise=noise)
-        if task.data != "complete" or set(task.targets) <= set(d.completed):
-            break
-    return d, k + 1
+def demo_rng(seed: int, index: int, pool: str) -> np.random.Generator:
+    return np.random.default_rng([seed, index, zlib.crc32(pool.encode())])
 
 
 def relabel(next_observations: np.ndarray, targets) -> np.ndarray:
@@ -100,10 +79,10 @@ def relabel(next_observations: np.ndarray, targets) -> np.ndarray:
 
 
 def _chunk(task: KitchenTask, seed: int, first: int, count: int, noise: float) -> dict:
-    obs, rewards, act, demo, seqs, reached, done, draws = [], [], [], [], [], [], [], []
+    obs, rewards, act, demo, seqs, reached, done = [], [], [], [], [], [], []
     for i in range(first, first + count):
-        d, k = draw_demo(task, seed, i, noise)
-        draws.append(k)
+        rng = demo_rng(seed, i, task.data)
+        d = run_demo(demo_sequence(task, rng), rng, action_noise=noise)
         obs.append(d.observations)
         rewards.append(relabel(d.next_observations, task.targets))
         act.append(d.actions)
@@ -113,8 +92,7 @@ def _chunk(task: KitchenTask, seed: int, first: int, count: int, noise: float) -
         done.append("|".join(d.completed))
     return {"observations": np.concatenate(obs), "rewards": np.concatenate(rewards),
             "actions": np.concatenate(act), "demo": np.concatenate(demo), "sequences": np.array(seqs),
-            "reached": np.array(reached, dtype=bool), "completed": np.array(done),
-            "draws": np.array(draws, dtype=np.int32)}
+            "reached": np.array(reached, dtype=bool), "completed": np.array(done)}
 
 
 def _save_npz(path: Path, arrays: dict) -> None:
@@ -139,8 +117,7 @@ def dataset_stats(task: KitchenTask, chunks: list[dict]) -> dict:
     return {"demos": n, "rows": int(sum(lengths)), "steps_per_demo_p50": float(np.median(lengths)),
             "steps_per_demo_max": int(max(lengths)),
             "skill_success": {e: round(float(np.mean(v)), 3) for e, v in sorted(per.items())},
-            "demos_with_all_targets": int(full),
-            "draws": int(sum(int(c["draws"].sum()) if "draws" in c else len(c["sequences"]) for c in chunks))}
+            "demos_with_all_targets": int(full)}
 
 
 def generate_kitchen(out, env: str, demos: int | None = None, seed: int = 0, noise: float = ACTION_NOISE,

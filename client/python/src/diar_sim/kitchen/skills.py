@@ -101,15 +101,6 @@ class Scene:
             yield from self.move(via, rot, grip, tol=0.08, max_steps=20, settle=0.1)
         yield from self.move(pre, rot, grip, tol=0.03, max_steps=40)
 
-    def push_until(self, target, rot, grip, done, max_steps, speed=1.0):
-        """Toward ``target`` until ``done(self)`` (a test of the state a policy observes: an
-        object's joint or the hand's position), or ``max_steps`` (a safety cap, not the end a
-        demonstration relies on)."""
-        for _ in range(max_steps):
-            if done(self):
-                return
-            yield target, rot, grip, speed
-
     def hold(self, target, rot, grip, steps):
         for _ in range(steps):
             yield target, rot, grip, 1.0
@@ -162,102 +153,65 @@ def microwave(s: Scene):
     a = s.qpos(22)
     p = hinge + kc.rot_z(a - a0) @ arm
     yield from s.hold(p, _yaw(HOME_ROT, a - a0), "open", 3)
-    back = p + kc.rot_z(a - a0) @ np.array([0.0, -0.14, 0.0])
-    yield from s.push_until(back, _yaw(HOME_ROT, a - a0), "open", lambda s: _away(s, p, 0.09), 12)
+    back = p + kc.rot_z(a - a0) @ np.array([0.0, -0.12, 0.0])
+    yield from s.move(back, _yaw(HOME_ROT, a - a0), "open", tol=0.04, max_steps=6)
 
 
-def _away(s: Scene, point: np.ndarray, dist: float) -> bool:
-    """Whether the hand is at least ``dist`` m from ``point``."""
-    return bool(np.linalg.norm(s.ee() - point) >= dist)
-
-
-def _retreat(s: Scene, rot, grip="open", front_y=None, dy=0.08, max_steps=15):
-    """Back the hand straight out toward the robot (world -y) until it is ``dy`` m in front of
-    ``front_y`` (world y of the thing it worked on, read from the scene: the end is decided by
-    where the hand is, not by how long it has backed off)."""
-    front_y = s.ee()[1] if front_y is None else front_y
-    p = s.ee() + np.array([0.0, -(dy + 0.05), 0.0])
-    yield from s.push_until(p, rot, grip, lambda s: s.ee()[1] <= front_y - dy, max_steps)
-
-
-#: The slide door's opening (m, qpos 19) at which the push stops; the task counts from 0.07 (0.3
-#: from D4RL's 0.37), the door stops sliding within a few mm of where the push leaves it.
-SLIDE_OPEN = 0.30
-#: The light switch's angle (rad, qpos 17) at which the sweep stops; the task counts once the
-#: switch is within 0.3 of D4RL's (-0.69, -0.05).
-LIGHT_ON = -0.60
-#: The sweep's target (m, world -x from the start point right of the lever); the sweep stops at
-#: ``LIGHT_ON`` on the way.
-LIGHT_SWEEP = 0.25
+def _retreat(s: Scene, rot, grip="open", dy=-0.1, steps=6):
+    """Back the hand straight out toward the robot (world -y)."""
+    p = s.ee() + np.array([0.0, dy, 0.0])
+    yield from s.move(p, rot, grip, tol=0.03, max_steps=steps)
 
 
 def slide_cabinet(s: Scene):
     """Open the slide cabinet: the closed hand against the left side of its vertical handle, then
-    pushed right (world +x) until the door is ``SLIDE_OPEN`` open."""
+    pushed right (world +x) 0.22-0.32 m."""
     o = s.style.offset
     h = s.site("slide_site") + o() * np.array([0.3, 0.5, 1.0])
     side = h + np.array([-0.065, 0.0, 0.0])
     yield from s.approach(side + np.array([0.0, -0.1, 0.0]), HOME_ROT, "close")
     yield from s.move(side, HOME_ROT, "close", tol=0.015, max_steps=25)
-    # Pushed until the door stands SLIDE_OPEN open (its joint, qpos 19, is observed).
-    yield from s.push_until(side + np.array([0.40, 0.0, 0.0]), HOME_ROT, "close",
-                            lambda s: s.qpos(19) >= SLIDE_OPEN, 50)
-    yield from _retreat(s, HOME_ROT, "close", front_y=s.site("slide_site")[1])
+    push = s.style.rng.uniform(0.22, 0.32)
+    yield from s.move(side + np.array([push + 0.04, 0.0, 0.0]), HOME_ROT, "close", tol=0.02, max_steps=40)
+    yield from _retreat(s, HOME_ROT, "close")
 
 
 def light_switch(s: Scene):
     """Turn on the light: the closed hand to the right of the switch's lever, then swept left
-    (world -x) past it, turning it about its vertical hinge until it reaches ``LIGHT_ON``."""
+    (world -x) past it, turning it about its vertical hinge."""
     o = s.style.offset
     lever = s.site("light_site") + o() * np.array([0.3, 0.5, 1.0])
     right = lever + np.array([0.06, 0.02, 0.0])  # 2 cm deeper than the lever's tip: it must not slip off
     yield from s.approach(right + np.array([0.0, -0.1, 0.0]), HOME_ROT, "close")
     yield from s.move(right, HOME_ROT, "close", tol=0.015, max_steps=25)
-    yield from s.push_until(right + np.array([-LIGHT_SWEEP, 0.0, 0.0]), HOME_ROT, "close",
-                            lambda s: s.qpos(17) <= LIGHT_ON, 35)
-    yield from _retreat(s, HOME_ROT, "close", front_y=s.site("light_site")[1])
-
-
-#: How far past the goal's y (m) the kettle is pushed (it counts within 0.3 of D4RL's goal, a
-#: 7-d distance over position and orientation).
-KETTLE_PAST = 0.01
-
-
-def _kettle(s: Scene) -> np.ndarray:
-    """The kettle's position (m, world): qpos 23..25 of the observed state."""
-    return s.data.body("kettleroot").xpos.copy()
-
-
-def _level_and_out(s: Scene) -> bool:
-    """The hand back at the reset heading (within 0.1 rad) and out of the scene (world y < 0.1)."""
-    return bool(np.linalg.norm(kc.rotation_error(kc.ee_rot(s.data), HOME_ROT)) < 0.1 and s.ee()[1] < 0.1)
+    sweep = s.style.rng.uniform(0.17, 0.23)
+    yield from s.move(right + np.array([-sweep, 0.0, 0.0]), HOME_ROT, "close", tol=0.02, max_steps=30)
+    yield from _retreat(s, HOME_ROT, "close")
 
 
 def kettle(s: Scene):
     """Move the kettle from the bottom-left burner to the top-left one: the open hand (both
-    fingertips) against its front face, 2 cm left of the middle, then pushed straight back
-    (world +y) over the stove top until the kettle stands ``KETTLE_PAST`` beyond the goal's y,
-    and drawn back out."""
+    fingertips) against its front face, 1.5 cm left of the middle, then pushed straight back
+    (world +y) over the stove top until the kettle stands at the goal's (x, y), and drawn back
+    out."""
+    o = s.style.offset
     root = s.data.body("kettleroot").xpos.copy()
     goal = np.array(km.ELEMENT_GOALS["kettle"][:3])
     height = 1.70 + s.style.rng.uniform(-0.02, 0.02)
-    # 2 cm left of the kettle's centre, not jittered sideways: a push at or right of the centre
-    # turns it (a jittered contact point 1 cm right of it spun the kettle 45 degrees, past the 0.3
-    # threshold; measured over 45 demonstrations: 0.89 reach the goal with this point).
-    face = np.array([root[0] - 0.02, root[1] - 0.15, height])
+    # 1.5 cm left of the kettle's centre: a centred push turns it (its yaw drifts past the 0.3
+    # threshold in a quarter of the demonstrations, measured); from there it slides straight.
+    face = np.array([root[0] - 0.015, root[1] - 0.15, height]) + o() * np.array([1.0, 0.0, 0.0])
     # Only the fingers kept level (the full orientation cannot reach the push's far end); a hand
-    # left turned by the previous skill (the arm in another posture) is first turned back to the
-    # reset heading where it is, drawn out of the scene (turning it on the way to the kettle
-    # swung the arm and took 20 steps; in place it takes about 8, measured).
+    # left turned by the previous skill (the arm in another posture) is first brought back to the
+    # reset heading, high and in front.
     if np.linalg.norm(kc.rotation_error(kc.ee_rot(s.data), HOME_ROT)) > 0.15:
-        yield from s.push_until(np.array([s.ee()[0], 0.05, 1.9]), HOME_ROT, "open", _level_and_out, 20)
+        yield from s.move(np.array([face[0], 0.15, 1.9]), HOME_ROT, "open", tol=0.05, max_steps=20, settle=0.1)
     yield from s.approach(face + np.array([0.0, -0.06, 0.0]), UPRIGHT, "open")
     yield from s.move(face, UPRIGHT, "open", tol=0.015, max_steps=20)
     shift = goal - root
-    end = face + np.array([shift[0], shift[1] + 0.04, 0.0])
-    # Pushed until the kettle stands KETTLE_PAST beyond the goal's y (its position is observed).
-    yield from s.push_until(end, UPRIGHT, "open", lambda s: _kettle(s)[1] >= goal[1] + KETTLE_PAST, 50, speed=0.5)
-    yield from _retreat(s, UPRIGHT, "open", front_y=_kettle(s)[1] - 0.15)
+    end = face + np.array([shift[0], shift[1] + s.style.rng.uniform(-0.01, 0.03), 0.0])
+    yield from s.move(end, UPRIGHT, "open", tol=0.015, max_steps=50, speed=0.5)
+    yield from _retreat(s, UPRIGHT, "open", dy=-0.1, steps=8)
 
 
 def _knob(s: Scene, site: str, joint: int):
@@ -279,7 +233,7 @@ def _knob(s: Scene, site: str, joint: int):
     yield from s.drive_joint(joint, goal, 0.02, 50, rolled)
     a = s.qpos(joint)
     yield from s.hold(k + np.array([0.0, 0.01, 0.0]), kc.rot_axis((0.0, 1.0, 0.0), -a) @ HOME_ROT, "open", 3)
-    yield from _retreat(s, kc.rot_axis((0.0, 1.0, 0.0), -a) @ HOME_ROT, "open", front_y=s.site(site)[1])
+    yield from _retreat(s, kc.rot_axis((0.0, 1.0, 0.0), -a) @ HOME_ROT, "open")
 
 
 def bottom_burner(s: Scene):
