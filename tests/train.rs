@@ -196,7 +196,7 @@ fn the_ldcq_target_learns_records_itself_and_resumes_from_its_sampled_table() {
     run(&cfg, &data, straight.path(), Stages::All, false).unwrap();
     let (first, last) = first_last(&straight.path().join("metrics/qv.jsonl"), "loss_q");
     assert!(last < first, "loss_q did not fall ({first} -> {last})");
-    let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(straight.path().join("summary.json")).unwrap()).unwrap();
+    let summary = summary(straight.path());
     assert_eq!(summary["qv"]["q_target"], "max_q");
     let buffer = summary["qv"]["buffer_segments"].as_u64().unwrap() as usize;
     let table = load_tensors(&straight.path().join("checkpoints/qv/next-latents-0000.safetensors"));
@@ -270,14 +270,16 @@ fn every_stage_resumed_half_way_logs_the_same_losses_and_weights_as_a_straight_r
         run(&cfg, &data, straight.path(), stage, false).unwrap();
         run(&half, &data, split.path(), stage, false).unwrap();
         // The half run's checkpoint keeps the step loop's seconds so far...
-        let state: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(split.path().join(format!("checkpoints/{name}/state.json"))).unwrap()).unwrap();
-        let half_seconds = state["seconds"].as_f64().unwrap();
-        assert!(half_seconds > 0.0, "{name}: {state}");
+        let state_path = split.path().join(format!("checkpoints/{name}/state.json"));
+        let mut state: serde_json::Value = serde_json::from_slice(&std::fs::read(&state_path).unwrap()).unwrap();
+        assert!(state["seconds"].as_f64().unwrap() > 0.0, "{name}: {state}");
+        // ...and the resumed run's summary counts them with its own (an hour is written in, so
+        // the check does not hang on how long either half took).
+        state["seconds"] = 3600.0.into();
+        std::fs::write(&state_path, serde_json::to_vec(&state).unwrap()).unwrap();
         run(&cfg, &data, split.path(), stage, true).unwrap();
-        // ...and the resumed run's summary counts them with its own.
         let resumed_seconds = seconds(split.path(), name);
-        assert!(resumed_seconds > half_seconds, "{name}: {resumed_seconds} s after the resume, {half_seconds} s before it");
+        assert!(resumed_seconds > 3600.0, "{name}: {resumed_seconds} s after resuming from a checkpoint of 3600 s");
         // ...and resuming a finished stage trains nothing and keeps the summary it had.
         let before = summary(split.path())[name].clone();
         run(&cfg, &data, split.path(), stage, true).unwrap();
