@@ -296,13 +296,64 @@ fn every_stage_resumed_half_way_logs_the_same_losses_and_weights_as_a_straight_r
 }
 
 #[test]
+fn the_vae_weight_average_is_validated_kept_served_and_resumed_exactly() {
+    let data = tiny_dataset();
+    let mut cfg = tiny_config();
+    (cfg.vae.max_steps, cfg.vae.eval_every, cfg.vae.checkpoint_every) = (20, 10, 10);
+    cfg.vae.ema_decay = 0.9;
+    let straight = tempfile::tempdir().unwrap();
+    run(&cfg, &data, straight.path(), Stages::Vae, false).unwrap();
+    let dir = straight.path();
+    assert_eq!(summary(dir)["vae"]["ema_decay"], 0.9);
+    // The stage keeps the average of its best evaluation, not the live weights of that step.
+    let best_step = summary(dir)["vae"]["best_step"].as_u64().unwrap();
+    let kept = load_tensors(&dir.join("weights/skill.safetensors"));
+    let best_avg = load_tensors(&dir.join("checkpoints/vae/best-ema-skill.safetensors"));
+    let best_live = load_tensors(&dir.join("checkpoints/vae/best-skill.safetensors"));
+    assert_eq!(kept.len(), best_avg.len());
+    let mut differs = 0;
+    for (k, t) in &kept {
+        assert_eq!(values(t), values(&best_avg[k]), "{k}: not the average of step {best_step}");
+        differs += usize::from(values(t) != values(&best_live[k]));
+    }
+    assert!(differs > kept.len() / 2, "the average equals the live weights in {} of {} tensors", kept.len() - differs, kept.len());
+    assert!(!dir.join("weights/ema-skill.safetensors").exists(), "the average was also saved under its checkpoint name");
+    // The bundle serves it.
+    let served = load_tensors(&dir.join("bundle/skill.safetensors"));
+    for (k, t) in &kept {
+        assert_eq!(values(t), values(&served[k]), "{k}");
+    }
+    // The validation loss scores the average: without it, the same seed logs other values.
+    let mut live_cfg = cfg.clone();
+    live_cfg.vae.ema_decay = 0.0;
+    let live = tempfile::tempdir().unwrap();
+    run(&live_cfg, &data, live.path(), Stages::Vae, false).unwrap();
+    let val = |d: &Path| logged(d, "vae").iter().filter_map(|r| r.get("val_loss").and_then(|v| v.as_f64())).collect::<Vec<_>>();
+    let (with, without) = (val(dir), val(live.path()));
+    assert_eq!(with.len(), 2);
+    assert!(with.iter().zip(&without).all(|(a, b)| a != b), "{with:?} vs {without:?}");
+    // The training losses are the live model's, the same with or without the average.
+    let loss = |d: &Path| logged(d, "vae").iter().filter_map(|r| r.get("loss").and_then(|v| v.as_f64())).collect::<Vec<_>>();
+    assert_eq!(loss(dir), loss(live.path()));
+    // Stopped half-way and resumed, the average is the straight run's.
+    let mut half = cfg.clone();
+    half.vae.max_steps = 10;
+    let split = tempfile::tempdir().unwrap();
+    run(&half, &data, split.path(), Stages::Vae, false).unwrap();
+    run(&cfg, &data, split.path(), Stages::Vae, true).unwrap();
+    for f in ["weights/skill.safetensors", "checkpoints/vae/ema-skill.safetensors", "checkpoints/vae/skill.safetensors"] {
+        same_tensors(&dir.join(f), &split.path().join(f));
+    }
+}
+
+#[test]
 fn every_impossible_setting_is_refused_before_any_work_naming_its_field() {
     // Overrides refused naming their own key...
     let own_key = [
         "name=two words", "data.horizon=0", "data.gamma=1.5", "data.val_fraction=1.0", "data.val_fraction=-0.1",
         "models.q.latent_dim=7", "models.value.obs_dim=3", "models.skill.horizon=9", "models.skill.latent_dim=0",
         "models.aux_denoiser_steps=0", "vae.batch=0", "vae.epochs=0", "vae.eval_every=0", "vae.checkpoint_every=0",
-        "vae.adam.lr=0", "vae.adam.beta2=1", "diffusion.batch=0", "diffusion.eval_every=0",
+        "vae.adam.lr=0", "vae.adam.beta2=1", "vae.ema_decay=1", "vae.ema_decay=-0.1", "diffusion.batch=0", "diffusion.eval_every=0",
         "diffusion.checkpoint_every=0", "diffusion.drop_prob=2", "diffusion.encode_stride=0", "qv.steps=0",
         "qv.batch=0", "qv.eval_every=0", "qv.checkpoint_every=0", "qv.expectile=1", "qv.num_latents=0",
         "qv.buffer_stride=0", "planner.num_samples=0",

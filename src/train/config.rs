@@ -98,6 +98,10 @@ pub struct VaeStage {
     /// Train the auxiliary denoiser on a detached z (LDCQ) instead of letting L4 reach the encoder.
     #[serde(alias = "prior_detach_z")]
     pub aux_detach_z: bool,
+    /// Decay d of an exponential moving average of the skill model's weights (0 = off):
+    /// θ̄ ← d_t·θ̄ + (1 − d_t)·θ after every step, d_t = min(d, (1 + t)/(10 + t)) at step t.
+    /// When on, validation scores θ̄ and the stage keeps θ̄ (best or last) instead of θ.
+    pub ema_decay: f64,
     /// Validation every this many steps.
     pub eval_every: u64,
     /// Checkpoint every this many steps.
@@ -115,6 +119,7 @@ impl Default for VaeStage {
             min_snr_gamma: 5.0,
             detach_state_decoder: true,
             aux_detach_z: true,
+            ema_decay: 0.0,
             eval_every: 500,
             checkpoint_every: 2000,
         }

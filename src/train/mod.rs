@@ -15,8 +15,9 @@
 //!
 //! Shared pieces: [`config`] (every hyper-parameter, presets, checks), [`split`] (training and
 //! validation segments), [`random`] (seeded draws), [`batch`] (batch tensors), [`encode`]
-//! (segments → latents), [`losses`], [`adam`], [`per`], [`checkpoint`] (tensor files and
-//! resumable state), [`progress`] (events), `export` (the bundle), `plot` (loss curves).
+//! (segments → latents), [`losses`], [`adam`], [`ema`] (weight averages), [`per`],
+//! [`checkpoint`] (tensor files and resumable state), [`progress`] (events), `export` (the
+//! bundle), `plot` (loss curves).
 
 pub mod adam;
 pub mod baseline;
@@ -24,6 +25,7 @@ pub mod batch;
 pub mod checkpoint;
 pub mod config;
 pub mod denoiser;
+pub mod ema;
 pub mod encode;
 mod export;
 pub mod losses;

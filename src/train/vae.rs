@@ -11,13 +11,16 @@
 //! in `optimizer-joint.safetensors`, and the logged L4 metric `prior` (read by the Python
 //! checks and benchmarks, and by every run directory written so far).
 
+use std::path::Path;
+
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use rand_chacha::ChaCha8Rng;
 
 use super::adam::Adam;
 use super::batch::gather;
-use super::checkpoint::CheckpointParts;
+use super::checkpoint::{CheckpointParts, set_varmap};
+use super::ema;
 use super::losses::weighted_x0_loss;
 use super::random::{randn, sample_ids, sample_steps, stage_rng};
 use super::stage::{Cadence, Metrics, Stage, StageContext, finite, run_stage, scalar};
@@ -26,11 +29,15 @@ use crate::data::{SegmentIndex, SegmentTensors, Statistics};
 use crate::diffusion::{Schedule, ScheduleConfig};
 use crate::error::Result;
 use crate::models::{AuxDenoiser, SkillModel};
-use crate::nn::init::reseed_varmap;
+use crate::nn::init::{reseed_varmap, varmap_tensors};
 
 /// The auxiliary denoiser's name in files, optimiser keys and the metrics log (see the module
 /// documentation).
 const AUX_ON_DISK: &str = "prior";
+
+/// The weight average's name in checkpoints (`vae.ema_decay` > 0); the stage hands it on as
+/// `skill`.
+const EMA_ON_DISK: &str = "ema-skill";
 
 struct Nets {
     skill: SkillModel,
@@ -38,6 +45,8 @@ struct Nets {
     skill_vm: VarMap,
     aux_vm: VarMap,
     aux_schedule: Schedule,
+    /// The skill model over the weight average θ̄ and its variables (`vae.ema_decay` > 0).
+    ema: Option<(SkillModel, VarMap)>,
 }
 
 /// The loss terms of one batch.
@@ -49,17 +58,18 @@ struct Terms {
     aux: f64,
 }
 
-fn losses(n: &Nets, cfg: &TrainConfig, b: &SegmentTensors, rng: &mut ChaCha8Rng, dev: &Device) -> Result<Terms> {
+/// The loss terms with `skill` (the live model or its weight average) and the auxiliary denoiser.
+fn losses(skill: &SkillModel, n: &Nets, cfg: &TrainConfig, b: &SegmentTensors, rng: &mut ChaCha8Rng, dev: &Device) -> Result<Terms> {
     let (bsz, h, _) = b.states.dims3()?;
     let c = &cfg.vae;
     let latent = cfg.models.skill.latent_dim;
-    let post = n.skill.encode(&b.states, &b.actions)?;
+    let post = skill.encode(&b.states, &b.actions)?;
     let z = post.sample_with(&randn(&[bsz, latent], rng, dev)?)?;
     let zz = z.unsqueeze(1)?.broadcast_as((bsz, h, latent))?.contiguous()?;
-    let action_nll = n.skill.policy(&b.states, &zz)?.log_prob(&b.actions)?.mean_all()?.neg()?;
-    let kl = (post.kl(&n.skill.state_prior(&b.s0)?)?.mean_all()? / h as f64)?;
+    let action_nll = skill.policy(&b.states, &zz)?.log_prob(&b.actions)?.mean_all()?.neg()?;
+    let kl = (post.kl(&skill.state_prior(&b.s0)?)?.mean_all()? / h as f64)?;
     let z_dec = if c.detach_state_decoder { z.detach() } else { z.clone() };
-    let state_nll = (n.skill.predict_future(&b.s0, &z_dec)?.log_prob(&b.next_state)?.mean_all()?.neg()? / h as f64)?;
+    let state_nll = (skill.predict_future(&b.s0, &z_dec)?.log_prob(&b.next_state)?.mean_all()?.neg()? / h as f64)?;
     let z_aux = if c.aux_detach_z { z.detach() } else { z.clone() };
     let js = sample_steps(bsz, n.aux_schedule.steps(), rng);
     let zj = n.aux_schedule.add_noise(&z_aux, &randn(&[bsz, latent], rng, dev)?, &js)?;
@@ -94,7 +104,15 @@ impl<'a> VaeTraining<'a> {
         reseed_varmap(&skill_vm, |vb| SkillModel::new(&m.skill, vb), cfg.seed)?;
         reseed_varmap(&aux_vm, |vb| AuxDenoiser::new(&m.aux_denoiser, vb), cfg.seed ^ 0x51)?;
         let aux_schedule = Schedule::new(&ScheduleConfig { steps: m.aux_denoiser_steps, ..m.schedule.clone() })?;
-        let nets = Nets { skill, aux, skill_vm, aux_vm, aux_schedule };
+        let ema = if c.ema_decay > 0.0 {
+            let vm = VarMap::new();
+            let avg = SkillModel::new(&m.skill, VarBuilder::from_varmap(&vm, DType::F32, dev))?;
+            set_varmap(&vm, &varmap_tensors(&skill_vm), Path::new(EMA_ON_DISK))?;
+            Some((avg, vm))
+        } else {
+            None
+        };
+        let nets = Nets { skill, aux, skill_vm, aux_vm, aux_schedule, ema };
         // One optimiser over both networks (the paper trains θ and the auxiliary denoiser jointly).
         let joint = VarMap::new();
         {
@@ -134,9 +152,12 @@ impl Stage for VaeTraining<'_> {
     fn step(&mut self, done: u64, rng: &mut ChaCha8Rng) -> Result<Metrics> {
         let ids = sample_ids(self.train_ids, self.cfg.vae.batch, rng);
         let b = gather(self.seg, &ids, self.stats, &self.device)?;
-        let t = losses(&self.nets, self.cfg, &b, rng, &self.device)?;
+        let t = losses(&self.nets.skill, &self.nets, self.cfg, &b, rng, &self.device)?;
         let loss = finite(Self::NAME, "loss", scalar(&t.total)?, done + 1)?;
         let gnorm = self.adam.backward_step(&t.total)?;
+        if let Some((_, avg)) = &self.nets.ema {
+            ema::update(avg, &self.nets.skill_vm, ema::decay_at(self.cfg.vae.ema_decay, done + 1))?;
+        }
         Ok(vec![
             ("loss", loss),
             ("action_nll", t.action_nll),
@@ -149,26 +170,33 @@ impl Stage for VaeTraining<'_> {
 
     fn evaluate(&mut self) -> Result<Option<(&'static str, f64)>> {
         let mut vrng = stage_rng(self.cfg.seed, "vae-val");
+        let skill = self.nets.ema.as_ref().map_or(&self.nets.skill, |(avg, _)| avg);
         let mut sum = 0.0;
         for ids in &self.val_batches {
             let b = gather(self.seg, ids, self.stats, &self.device)?;
-            sum += scalar(&losses(&self.nets, self.cfg, &b, &mut vrng, &self.device)?.total)?;
+            sum += scalar(&losses(skill, &self.nets, self.cfg, &b, &mut vrng, &self.device)?.total)?;
         }
         Ok(Some(("val_loss", sum / self.val_batches.len().max(1) as f64)))
     }
 
     fn parts(&mut self) -> CheckpointParts<'_> {
-        CheckpointParts {
-            networks: vec![("skill", &self.nets.skill_vm), (AUX_ON_DISK, &self.nets.aux_vm)],
-            optimizers: vec![("joint", &mut self.adam)],
+        let mut networks = vec![("skill", &self.nets.skill_vm), (AUX_ON_DISK, &self.nets.aux_vm)];
+        if let Some((_, avg)) = &self.nets.ema {
+            networks.push((EMA_ON_DISK, avg));
         }
+        CheckpointParts { networks, optimizers: vec![("joint", &mut self.adam)] }
     }
 }
 
 /// Trains stage 1 and returns the best (lowest validation loss) skill model and auxiliary
-/// denoiser (`weights["skill"]`, `weights["prior"]`).
+/// denoiser (`weights["skill"]`, `weights["prior"]`). With `vae.ema_decay` > 0 the skill model
+/// is the weight average θ̄, validated and kept in place of θ.
 pub fn train(ctx: &mut StageContext<'_>) -> Result<StageOutcome> {
     let mut stage = VaeTraining::new(ctx)?;
-    let run = run_stage(ctx, &mut stage)?;
-    Ok(run.outcome("best_val_loss", serde_json::json!({}), ctx.device))
+    let mut run = run_stage(ctx, &mut stage)?;
+    if let Some(avg) = run.weights.remove(EMA_ON_DISK) {
+        run.weights.insert("skill".into(), avg);
+    }
+    let summary = serde_json::json!({ "ema_decay": ctx.cfg.vae.ema_decay });
+    Ok(run.outcome("best_val_loss", summary, ctx.device))
 }

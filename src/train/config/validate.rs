@@ -122,6 +122,7 @@ impl TrainConfig {
         positive("vae.epochs", v.epochs)?;
         non_negative("vae.beta", v.beta)?;
         positive("vae.min_snr_gamma", v.min_snr_gamma)?;
+        within("vae.ema_decay", v.ema_decay, (0.0, true), (1.0, false))?;
 
         let g = &self.diffusion;
         stage_loop("diffusion", g.batch, &g.adam, g.eval_every, g.checkpoint_every)?;
