@@ -335,6 +335,21 @@ fn the_vae_weight_average_is_validated_kept_served_and_resumed_exactly() {
     // The training losses are the live model's, the same with or without the average.
     let loss = |d: &Path| logged(d, "vae").iter().filter_map(|r| r.get("loss").and_then(|v| v.as_f64())).collect::<Vec<_>>();
     assert_eq!(loss(dir), loss(live.path()));
+    // The average follows the live weights at the rate its decay sets: with one evaluation at the
+    // last step (so best = last), a faster decay ends nearer the last live weights.
+    let dist = |avg: &Path, live: &Path| {
+        let (a, l) = (load_tensors(avg), load_tensors(live));
+        a.iter().map(|(k, t)| values(t).iter().zip(values(&l[k])).map(|(x, y)| f64::from(x - y).powi(2)).sum::<f64>()).sum::<f64>()
+    };
+    let mut gaps = Vec::new();
+    for decay in [0.9, 0.5] {
+        let mut c = cfg.clone();
+        (c.vae.eval_every, c.vae.ema_decay) = (20, decay);
+        let d = tempfile::tempdir().unwrap();
+        run(&c, &data, d.path(), Stages::Vae, false).unwrap();
+        gaps.push(dist(&d.path().join("weights/skill.safetensors"), &d.path().join("checkpoints/vae/skill.safetensors")));
+    }
+    assert!(gaps[1] > 0.0 && gaps[1] < gaps[0], "distance to the last live weights at decay 0.9 / 0.5: {gaps:?}");
     // Stopped half-way and resumed, the average is the straight run's.
     let mut half = cfg.clone();
     half.vae.max_steps = 10;
