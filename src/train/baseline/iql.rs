@@ -19,7 +19,7 @@ use crate::train::TrainConfig;
 use crate::train::checkpoint::{CheckpointParts, SavedCheckpoint};
 use crate::train::losses::expectile;
 use crate::train::qv::buffer::Buffer;
-use crate::train::qv::polyak;
+use crate::train::ema::polyak;
 use crate::train::stage::{Cadence, Metrics, Stage, finite, scalar};
 
 /// The IQL stage.

@@ -23,7 +23,7 @@ use crate::train::TrainConfig;
 use crate::train::batch::take_rows as take;
 use crate::train::checkpoint::{CheckpointParts, SavedCheckpoint};
 use crate::train::qv::buffer::Buffer;
-use crate::train::qv::polyak;
+use crate::train::ema::polyak;
 use crate::train::stage::{Cadence, Metrics, Stage, finite, scalar};
 
 /// The TD3+BC stage.

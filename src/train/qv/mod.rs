@@ -44,6 +44,7 @@ use super::adam::Adam;
 use super::batch::take_rows as take;
 use super::checkpoint::{CheckpointParts, SavedCheckpoint, tensor};
 use super::config::{QTarget, QvSelect, QvStage, SegmentDiscount};
+use super::ema::polyak;
 use super::encode::SegmentEncoder;
 use super::losses::expectile;
 use super::per::PrioritizedReplay;
@@ -53,19 +54,6 @@ use crate::diffusion::Schedule;
 use crate::error::{Error, Result};
 use crate::models::{Denoiser, SkillModel, TwinQ, ValueNet};
 use crate::nn::init::{reseed_varmap, varmap_tensors};
-
-/// θ̄ ← ρ·θ̄ + (1 − ρ)·θ, by parameter name.
-pub(crate) fn polyak(target: &HashMap<String, Tensor>, online: &VarMap, rho: f64) -> Result<HashMap<String, Tensor>> {
-    let online = varmap_tensors(online);
-    target
-        .iter()
-        .map(|(k, t)| {
-            // `target` is the online Q's copy or a checkpoint checked against it on restore.
-            let o = online.get(k).ok_or_else(|| Error::Config(format!("the online Q lacks the target's {k}. This is a bug.")))?;
-            Ok((k.clone(), ((t * rho)? + (o * (1.0 - rho))?)?))
-        })
-        .collect()
-}
 
 struct QvTraining<'a> {
     cfg: &'a TrainConfig,
