@@ -112,3 +112,24 @@ def test_demo_replay_check_runs_the_decoder_from_reset_on_each_demonstration(fil
         assert all(1 <= e["steps"] <= 280 and set(e["completed"]) <= set(MKBL) for e in r["episodes"][kind])
     with pytest.raises(SystemExit, match="29-dim observations and 8-dim actions; .* has 60 and 9"):
         demo_replay_kitchen(str(REPO / "tests" / "fixtures" / "bundles" / "tiny-antmaze"), str(files["kitchen-mixed"]))
+
+
+def test_revaluation_check_splits_the_test_on_the_datas_own_windows(files):
+    from client_harness import REPO
+
+    from diar_sim.checks.revaluation_kitchen import data_windows
+    from diar_sim.model_np import Bundle
+
+    bundle = str(REPO / "tests" / "fixtures" / "bundles" / "tiny-kitchen")
+    r = data_windows(bundle, str(files["kitchen-mixed"]), windows=64, seed=3)
+    assert r["windows"] == 64 and 0 <= r["test_fails"] <= 1
+    for key in ("progress_percentiles", "prediction_percentiles"):
+        p = [r[key][k] for k in ("5", "25", "50", "75", "95")]
+        assert p == sorted(p)
+    # The same draw gives the same numbers; a window's progress is V(s_{t+H}) − V(s_t) of the file's rows.
+    assert data_windows(bundle, str(files["kitchen-mixed"]), windows=64, seed=3) == r
+    b = Bundle(bundle)
+    d, _ = _read(files["kitchen-mixed"])
+    rows = np.flatnonzero(d["infos/demo"][:-20] == d["infos/demo"][20:])
+    prog = b.value(b.normalize(d["observations"][rows + 20])) - b.value(b.normalize(d["observations"][rows]))
+    assert prog.min() <= r["progress_percentiles"]["5"] and r["progress_percentiles"]["95"] <= prog.max()

@@ -12,6 +12,7 @@
         [--states 48] [--samples 32] [--min-goal-distance 4]
     python -m diar_sim.checks q-latent --bundle DIR --dataset ANTMAZE.hdf5 [--segments 2000]
     python -m diar_sim.checks demo-replay --bundle DIR --dataset KITCHEN.hdf5 [--demos 10]
+    python -m diar_sim.checks revaluation --server HOST:PORT --model NAME --env kitchen-mixed [--episodes 20]
 
 * ``skill-replay``: encodes held-out dataset segments with the bundle's encoder (numpy
   re-implementation, :mod:`diar_sim.model_np`), puts the ball at each segment's start state and
@@ -58,6 +59,13 @@
   From D4RL's reset, closed loop in the eval env, a latent every H steps: the encoder's mean of the
   demonstration's own window k, or the VAE state prior's mean; the tasks each way completes
   (:mod:`diar_sim.checks.demo_replay_kitchen`).
+* ``revaluation`` (kitchen): why Adaptive Revaluation's test fails as often as it does. Episodes
+  in mode ``no_revaluation`` report V(s_now) and the plan's V(ŝ_{t+H}) at every step; the test's
+  gap V(s_now) − V(ŝ_{t+H}) is split into V's progress along the skill (V(s_now) − V of the state
+  the plan really reached) and the prediction's error as V sees it (V of the reached state − V of
+  the decoder's ŝ_{t+H}); with the fraction of steps that would re-plan at several margins, by
+  plan step, and V's rank correlation with the realised discounted reward-to-go
+  (:mod:`diar_sim.checks.revaluation_kitchen`).
 * ``value-map``: V(x, y, vx = vy = 0) on a grid over the maze, drawn as a heat-map PNG with the
   walls and the evaluation goal; reports whether V rises toward the goal (Spearman of the cells'
   mean V with minus their shortest-path distance to the goal cell). ``--maze antmaze-*`` does the
@@ -77,6 +85,7 @@ from .loss_curves import loss_curves
 from .maze_paths import cell_distances, cell_of, goal_path_distances
 from .q_latent_antmaze import q_latent_antmaze
 from .rank_antmaze import rank_check_antmaze
+from .revaluation_kitchen import revaluation_kitchen
 from .ranks import average_ranks, spearman, spearman_with_ties
 from .sampler import sampler_check
 from .skill_replay import skill_replay
@@ -87,6 +96,6 @@ from .value_map_antmaze import value_map_antmaze
 __all__ = [
     "antmaze_skill_replay", "average_ranks", "cell_distances", "cell_of", "demo_replay_kitchen", "execute_skill",
     "goal_path_distances",
-    "held_flags", "hold_check", "loss_curves", "main", "q_latent_antmaze", "rank_check_antmaze", "sampler_check", "skill_replay", "spearman",
+    "held_flags", "hold_check", "loss_curves", "main", "q_latent_antmaze", "rank_check_antmaze", "revaluation_kitchen", "sampler_check", "skill_replay", "spearman",
     "spearman_with_ties", "value_map", "value_map_antmaze",
 ]

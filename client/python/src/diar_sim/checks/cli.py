@@ -11,6 +11,7 @@ from .hold import hold_check
 from .loss_curves import loss_curves
 from .q_latent_antmaze import q_latent_antmaze
 from .rank_antmaze import rank_check_antmaze
+from .revaluation_kitchen import revaluation_kitchen
 from .sampler import sampler_check
 from .skill_replay import skill_replay
 from .value_map import value_map
@@ -82,8 +83,20 @@ def main(argv=None) -> int:
     dr.add_argument("--dataset", required=True, help="a kitchen HDF5 file (its targets pick the eval env's tasks)")
     dr.add_argument("--demos", type=int, default=10)
     dr.add_argument("--seed", type=int, default=0, help="seeds the env's observation noise")
+    rv = sub.add_parser("revaluation")
+    rv.add_argument("--server", required=True)
+    rv.add_argument("--model", default="")
+    rv.add_argument("--env", required=True, help="kitchen-complete | kitchen-partial | kitchen-mixed")
+    rv.add_argument("--episodes", type=int, default=20)
+    rv.add_argument("--seed", type=int, default=0, help="episode i uses env and server seed SEED + i")
+    rv.add_argument("--gamma", type=float, default=0.995, help="Q/V's per-step discount (qv.gamma)")
+    rv.add_argument("--bundle", default=None, help="with --dataset: also split the test on the data's own windows")
+    rv.add_argument("--dataset", default=None, help="the kitchen HDF5 file the bundle was trained on")
     a = ap.parse_args(argv)
-    if a.cmd == "demo-replay":
+    if a.cmd == "revaluation":
+        res = revaluation_kitchen(a.server, a.model, a.env, a.episodes, a.seed, a.gamma,
+                                  bundle=a.bundle, dataset=a.dataset)
+    elif a.cmd == "demo-replay":
         res = demo_replay_kitchen(a.bundle, a.dataset, a.demos, a.seed)
     elif a.cmd == "q-latent":
         res = q_latent_antmaze(a.bundle, a.dataset, a.segments, a.seed, a.discount)
