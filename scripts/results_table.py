@@ -50,13 +50,13 @@ def row(path: Path) -> str:
     )
 
 
-EPISODE_KEYS = ("seed", "episode", "return", "first_success_step", "steps", "replans")
+EPISODE_KEYS = ("seed", "episode", "return", "first_success_step", "steps", "replans", "tasks")
 
 
 def write_compact(r: dict, out: Path) -> None:
     keys = ("env", "maze", "model", "config", "d4rl", "overall", "per_seed", "timing", "versions", "merged_from")
     keep = {k: r[k] for k in keys if k in r}
-    keep["episodes"] = [{k: e[k] for k in EPISODE_KEYS} for e in r["episodes"]]
+    keep["episodes"] = [{k: e[k] for k in EPISODE_KEYS if k in e} for e in r["episodes"]]
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(keep, separators=(",", ":")) + "\n")
 

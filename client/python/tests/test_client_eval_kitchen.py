@@ -28,8 +28,12 @@ def _check(res, env="kitchen-complete-v0", steps=30, episodes=2, seeds=2):
     assert o["first_reach_is_d4rl_score"] and o["first_reach_score_mean"] == o["normalized_score_mean"]
     assert o["normalized_score_mean"] == pytest.approx(25 * o["tasks_completed_mean"])
     assert o["held_fraction_mean"] is None and "antmaze" not in res
+    targets = res["kitchen"]["targets"]
+    assert set(o["per_task_rate"]) == set(targets)
+    assert sum(o["per_task_rate"].values()) == pytest.approx(o["tasks_completed_mean"])
     for e in res["episodes"]:
         assert 1 <= e["steps"] <= steps and e["return"] in (0.0, 1.0, 2.0, 3.0, 4.0)
+        assert len(e["tasks"]) == len(set(e["tasks"])) == e["return"] and set(e["tasks"]) <= set(targets)
         assert e["normalized_score"] == 25 * e["return"] and "goal" not in e
         assert e["replans"]["start"] == 1
         assert e["steps"] <= 20 or e["replans"]["horizon"] + e["replans"]["revaluation"] >= 1  # H = 20
@@ -72,3 +76,22 @@ def test_mixed_env_and_plot_refusal(server, tmp_path):
 def test_model_with_other_dims_is_refused(server, tmp_path):
     p = _eval(server, tmp_path, "refused", "--seeds", "1", "--episodes", "1", "--max-steps", "5", model="tiny", ok=False)
     assert p.returncode != 0 and "serve a kitchen bundle" in p.stderr
+
+
+def test_records_name_the_completed_subtasks_and_the_overall_block_rates_each_target():
+    from diar_sim.evaluation.episodes import Episode
+    from diar_sim.evaluation.scores import summarize
+
+    eps = []
+    for seed, steps in ((0, [[], ["kettle"], []]), (1, [["microwave"], [], ["kettle", "light switch"]])):
+        ep = Episode(seed, 0, 0, 0)
+        for t, done in enumerate(steps):
+            ep.record(t, (0.0, 0.0), "none", float(len(done)), False)
+            ep.note_completions({"step_completions": done, "completed": []})
+        eps.append(ep.to_json("kitchen-complete"))
+    assert [e["tasks"] for e in eps] == [["kettle"], ["microwave", "kettle", "light switch"]]
+    _, o = summarize("kitchen-complete", eps)
+    assert o["per_task_rate"] == {"microwave": 0.5, "kettle": 1.0, "light switch": 0.5, "slide cabinet": 0.0}
+    # Records written before the evaluator named the subtasks have no rates, not wrong ones.
+    _, old = summarize("kitchen-complete", [{k: v for k, v in e.items() if k != "tasks"} for e in eps])
+    assert "per_task_rate" not in old and old["tasks_completed_mean"] == 2.0

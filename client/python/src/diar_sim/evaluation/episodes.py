@@ -33,7 +33,8 @@ def episode_seeds(seed: int, episode: int) -> tuple[int, int]:
 class Episode:
     """One episode's record: its seeds, summed reward ``ret``, ``steps`` taken, the first rewarded
     step, replan counts by reason, and (when plotted) the (x, y) path and replan points.
-    ``goal``: the episode's own goal where the env draws one per reset (AntMaze), else None."""
+    ``goal``: the episode's own goal where the env draws one per reset (AntMaze), else None.
+    ``tasks``: on kitchen, the subtasks completed, in the order they were done (else None)."""
 
     seed: int
     episode: int
@@ -48,6 +49,13 @@ class Episode:
     episode_id: str = ""
     server_summary: dict | None = None
     goal: list | None = None
+    tasks: list | None = None
+
+    def note_completions(self, info) -> None:
+        """Kitchen: appends the subtasks the env reports as completed on this step."""
+        done = info.get("step_completions") if isinstance(info, dict) else None
+        if done is not None:
+            self.tasks = [*(self.tasks or []), *done]
 
     def record(self, t: int, pos, reason: str, reward: float, keep_path: bool) -> None:
         if reason != "none":
@@ -90,4 +98,6 @@ class Episode:
         }
         if self.goal is not None:
             d["goal"] = list(self.goal)
+        if task.is_kitchen:
+            d["tasks"] = list(self.tasks or [])
         return d

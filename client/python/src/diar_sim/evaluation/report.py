@@ -41,7 +41,8 @@ def format_report(res: dict) -> str:
 def _kitchen_scores(res: dict) -> list[str]:
     """Kitchen's score lines: 25 x tasks completed; the first-reach score is the same number."""
     o = res["overall"]
-    return [
+    per_task = o.get("per_task_rate")
+    lines = [
         f"D4RL normalized score = 25 x tasks completed: {o['normalized_score_mean']:.1f} ± "
         f"{o['normalized_score_std_over_seeds']:.1f} (mean ± std over {len(res['per_seed'])} seeds; "
         f"std over episodes {o['normalized_score_std_over_episodes']:.1f})",
@@ -49,6 +50,9 @@ def _kitchen_scores(res: dict) -> list[str]:
         f"({', '.join(res['kitchen']['targets'])}); all four in {o['all_tasks_rate']:.3f} of {o['episodes']} episodes",
         "first-reach score (reference code's kitchen loop: rewards summed, x 25): the same number as the D4RL score",
     ]
+    if per_task:
+        lines.insert(2, "episodes completing each target: " + ", ".join(f"{t} {r:.2f}" for t, r in per_task.items()))
+    return lines
 
 
 def _antmaze_scores(res: dict) -> list[str]:

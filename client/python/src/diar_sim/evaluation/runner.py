@@ -82,8 +82,9 @@ class Evaluator:
                 action = agent.act(obs)
                 r = agent.last
                 pos = obs[:2]
-                obs, reward, terminated, truncated, _ = env.step(action)
+                obs, reward, terminated, truncated, info = env.step(action)
                 ep.record(t, pos, reason_name(r.replan_reason), reward, keep)
+                ep.note_completions(info)
                 lat = agent.latencies[-1]
                 self.latencies.append(lat)
                 (self.replan_latencies if r.replanned else self.plain_latencies).append(lat)
@@ -306,8 +307,9 @@ def step_vector(agent, envs, obs: np.ndarray, eps: list[Episode], keep: list[boo
             on_call(rs, agent.latencies[-1])
         still = []
         for j, i in enumerate(active):
-            o, reward, terminated, _, _ = envs[i].step(actions[j])
+            o, reward, terminated, _, info = envs[i].step(actions[j])
             eps[i].record(t, obs[i, :2], reason_name(rs[j].replan_reason), reward, keep[i])
+            eps[i].note_completions(info)
             obs[i] = o
             if not terminated:
                 still.append(i)

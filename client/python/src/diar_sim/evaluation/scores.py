@@ -25,8 +25,9 @@ def summarize(task, episodes: list[dict]) -> tuple[list[dict], dict]:
     :class:`~.tasks.EvalTask` or its name (a result's ``"maze"`` field).
 
     Kitchen: the score is 25 x tasks completed and the first-reach score the same number (the
-    reference code's loop sums the rewards); the overall block adds ``tasks_completed_mean`` and
-    ``all_tasks_rate``; ``steps_to_goal`` there counts the steps to the first completed task.
+    reference code's loop sums the rewards); the overall block adds ``tasks_completed_mean``,
+    ``all_tasks_rate`` and, when the records name their subtasks (``tasks``), ``per_task_rate``
+    (the fraction of episodes that completed each target); ``steps_to_goal`` there counts the steps to the first completed task.
 
     AntMaze (an env that terminates at the goal): the score is 100 x the success rate; the
     first-reach score is computed by the same rule and is the same number (see
@@ -74,6 +75,9 @@ def summarize(task, episodes: list[dict]) -> tuple[list[dict], dict]:
         n_targets = task.ref_max_score
         overall["tasks_completed_mean"] = float(rets.mean())
         overall["all_tasks_rate"] = float(np.mean(rets >= n_targets))
+        if all("tasks" in e for e in episodes):
+            targets = task.info()["targets"]
+            overall["per_task_rate"] = {g: float(np.mean([g in e["tasks"] for e in episodes])) for g in targets}
     if task.terminates_at_goal:
         overall["steps_to_goal"] = percentiles([e["first_success_step"] + 1 for e in reached])
         # the same numbers by construction (steps - k = 1 = the return of a reached episode): checked, not assumed
