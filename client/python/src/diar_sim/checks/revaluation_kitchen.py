@@ -28,7 +28,7 @@ from ..kitchen import model as km
 from ..kitchen.env import KitchenEnv
 from ..kitchen.tasks import get_task
 from .ranks import spearman_with_ties
-from .segments import dataset_windows
+from .segments import dataset_windows, window_starts
 
 PERCENTILES = [5, 25, 50, 75, 95]
 
@@ -48,9 +48,9 @@ def data_windows(bundle: str, dataset: str, windows: int = 2000, seed: int = 0) 
     h = b.horizon
     with h5py.File(dataset, "r") as f:
         obs, act, demo = f["observations"][:], f["actions"][:], f["infos/demo"][:]
-    rng = np.random.default_rng(seed)
-    starts = rng.integers(0, len(obs) - h - 1, size=4 * windows)
-    starts = starts[demo[starts] == demo[starts + h]][:windows]
+    # A demonstration ends after row t where the next row belongs to another one.
+    ends = np.append(demo[1:] != demo[:-1], True)
+    starts = window_starts(len(obs), h, windows, np.random.default_rng(seed), ends)
     s_seq, a_seq = dataset_windows(b, obs, act, starts)
     z, _ = b.encode(s_seq, a_seq)
     s0, s1 = b.normalize(obs[starts]), b.normalize(obs[starts + h])
