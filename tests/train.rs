@@ -362,13 +362,55 @@ fn the_vae_weight_average_is_validated_kept_served_and_resumed_exactly() {
 }
 
 #[test]
+fn policy_state_noise_reaches_only_the_policy_decoder_and_resumes_exactly() {
+    let data = tiny_dataset();
+    let config = |noise: f64, steps: u64, lr: f64| {
+        let mut c = tiny_config();
+        (c.vae.max_steps, c.vae.eval_every, c.vae.checkpoint_every) = (steps, steps.min(10), steps.min(10));
+        (c.vae.adam.lr, c.vae.policy_state_noise) = (lr, noise);
+        c
+    };
+    let train = |c: &TrainConfig| {
+        let d = tempfile::tempdir().unwrap();
+        run(c, &data, d.path(), Stages::Vae, false).unwrap();
+        d
+    };
+    let column = |d: &Path, key: &str| logged(d, "vae").iter().filter_map(|r| r.get(key).and_then(|v| v.as_f64())).collect::<Vec<_>>();
+    let lr = tiny_config().vae.adam.lr;
+    // One step from the same weights, batch and latent (the noise is drawn after z): only the
+    // action term moves.
+    let (clean, noisy) = (train(&config(0.0, 1, lr)), train(&config(0.5, 1, lr)));
+    for term in ["kl", "state_nll"] {
+        assert_eq!(column(clean.path(), term), column(noisy.path(), term), "{term} moved with noise on the policy's states");
+    }
+    assert_ne!(column(clean.path(), "action_nll"), column(noisy.path(), "action_nll"), "the policy's states carried no noise");
+    assert_eq!(summary(noisy.path())["vae"]["policy_state_noise"], 0.5);
+    assert_eq!(summary(clean.path())["vae"]["policy_state_noise"], 0.0);
+    // Validation is scored without the noise: with a step too small to move an f32 weight the two
+    // runs hold the same weights throughout, so their validation losses agree exactly while
+    // their training action terms do not.
+    let (clean, noisy) = (train(&config(0.0, 10, 1e-30)), train(&config(0.5, 10, 1e-30)));
+    assert_eq!(column(clean.path(), "val_loss").len(), 1);
+    assert_eq!(column(clean.path(), "val_loss"), column(noisy.path(), "val_loss"), "validation saw the noise");
+    assert_ne!(column(clean.path(), "action_nll"), column(noisy.path(), "action_nll"));
+    // Trained for real, the noise changes the model; stopped half-way and resumed, the noisy run
+    // is the straight one.
+    let (clean, noisy) = (train(&config(0.0, 20, lr)), train(&config(0.5, 20, lr)));
+    assert_ne!(column(clean.path(), "val_loss"), column(noisy.path(), "val_loss"));
+    let split = train(&config(0.5, 10, lr));
+    run(&config(0.5, 20, lr), &data, split.path(), Stages::Vae, true).unwrap();
+    same_tensors(&noisy.path().join("weights/skill.safetensors"), &split.path().join("weights/skill.safetensors"));
+    assert_eq!(logged(noisy.path(), "vae"), logged(split.path(), "vae"));
+}
+
+#[test]
 fn every_impossible_setting_is_refused_before_any_work_naming_its_field() {
     // Overrides refused naming their own key...
     let own_key = [
         "name=two words", "data.horizon=0", "data.gamma=1.5", "data.val_fraction=1.0", "data.val_fraction=-0.1",
         "models.q.latent_dim=7", "models.value.obs_dim=3", "models.skill.horizon=9", "models.skill.latent_dim=0",
         "models.aux_denoiser_steps=0", "vae.batch=0", "vae.epochs=0", "vae.eval_every=0", "vae.checkpoint_every=0",
-        "vae.adam.lr=0", "vae.adam.beta2=1", "vae.ema_decay=1", "vae.ema_decay=-0.1", "diffusion.batch=0", "diffusion.eval_every=0",
+        "vae.adam.lr=0", "vae.adam.beta2=1", "vae.ema_decay=1", "vae.ema_decay=-0.1", "vae.policy_state_noise=-0.1", "diffusion.batch=0", "diffusion.eval_every=0",
         "diffusion.checkpoint_every=0", "diffusion.drop_prob=2", "diffusion.encode_stride=0", "qv.steps=0",
         "qv.batch=0", "qv.eval_every=0", "qv.checkpoint_every=0", "qv.expectile=1", "qv.num_latents=0",
         "qv.buffer_stride=0", "planner.num_samples=0",

@@ -102,6 +102,12 @@ pub struct VaeStage {
     /// θ̄ ← d_t·θ̄ + (1 − d_t)·θ after every step, d_t = min(d, (1 + t)/(10 + t)) at step t.
     /// When on, validation scores θ̄ and the stage keeps θ̄ (best or last) instead of θ.
     pub ema_decay: f64,
+    /// Standard deviation (normalised state units) of Gaussian noise added to the states the
+    /// policy decoder π(a|s,z) is trained on (0 = off). The encoder, the state prior and the
+    /// state decoder see the clean segment, the action targets stay the data's, and validation
+    /// is scored without the noise. Noise injection of this kind is the usual behaviour-cloning
+    /// remedy for a policy that leaves its data's states closed loop.
+    pub policy_state_noise: f64,
     /// Validation every this many steps.
     pub eval_every: u64,
     /// Checkpoint every this many steps.
@@ -120,6 +126,7 @@ impl Default for VaeStage {
             detach_state_decoder: true,
             aux_detach_z: true,
             ema_decay: 0.0,
+            policy_state_noise: 0.0,
             eval_every: 500,
             checkpoint_every: 2000,
         }

@@ -59,14 +59,29 @@ struct Terms {
 }
 
 /// The loss terms with `skill` (the live model or its weight average) and the auxiliary denoiser.
-fn losses(skill: &SkillModel, n: &Nets, cfg: &TrainConfig, b: &SegmentTensors, rng: &mut ChaCha8Rng, dev: &Device) -> Result<Terms> {
+/// `policy_noise` is the std of the noise on the policy decoder's states (`vae.policy_state_noise`
+/// in training, 0 in validation); at 0 no noise is drawn, so the random stream is unchanged.
+fn losses(
+    skill: &SkillModel,
+    n: &Nets,
+    cfg: &TrainConfig,
+    b: &SegmentTensors,
+    policy_noise: f64,
+    rng: &mut ChaCha8Rng,
+    dev: &Device,
+) -> Result<Terms> {
     let (bsz, h, _) = b.states.dims3()?;
     let c = &cfg.vae;
     let latent = cfg.models.skill.latent_dim;
     let post = skill.encode(&b.states, &b.actions)?;
     let z = post.sample_with(&randn(&[bsz, latent], rng, dev)?)?;
     let zz = z.unsqueeze(1)?.broadcast_as((bsz, h, latent))?.contiguous()?;
-    let action_nll = skill.policy(&b.states, &zz)?.log_prob(&b.actions)?.mean_all()?.neg()?;
+    let policy_states = if policy_noise > 0.0 {
+        (&b.states + (randn(b.states.dims(), rng, dev)? * policy_noise)?)?
+    } else {
+        b.states.clone()
+    };
+    let action_nll = skill.policy(&policy_states, &zz)?.log_prob(&b.actions)?.mean_all()?.neg()?;
     let kl = (post.kl(&skill.state_prior(&b.s0)?)?.mean_all()? / h as f64)?;
     let z_dec = if c.detach_state_decoder { z.detach() } else { z.clone() };
     let state_nll = (skill.predict_future(&b.s0, &z_dec)?.log_prob(&b.next_state)?.mean_all()?.neg()? / h as f64)?;
@@ -152,7 +167,7 @@ impl Stage for VaeTraining<'_> {
     fn step(&mut self, done: u64, rng: &mut ChaCha8Rng) -> Result<Metrics> {
         let ids = sample_ids(self.train_ids, self.cfg.vae.batch, rng);
         let b = gather(self.seg, &ids, self.stats, &self.device)?;
-        let t = losses(&self.nets.skill, &self.nets, self.cfg, &b, rng, &self.device)?;
+        let t = losses(&self.nets.skill, &self.nets, self.cfg, &b, self.cfg.vae.policy_state_noise, rng, &self.device)?;
         let loss = finite(Self::NAME, "loss", scalar(&t.total)?, done + 1)?;
         let gnorm = self.adam.backward_step(&t.total)?;
         if let Some((_, avg)) = &self.nets.ema {
@@ -174,7 +189,7 @@ impl Stage for VaeTraining<'_> {
         let mut sum = 0.0;
         for ids in &self.val_batches {
             let b = gather(self.seg, ids, self.stats, &self.device)?;
-            sum += scalar(&losses(skill, &self.nets, self.cfg, &b, &mut vrng, &self.device)?.total)?;
+            sum += scalar(&losses(skill, &self.nets, self.cfg, &b, 0.0, &mut vrng, &self.device)?.total)?;
         }
         Ok(Some(("val_loss", sum / self.val_batches.len().max(1) as f64)))
     }
@@ -197,6 +212,6 @@ pub fn train(ctx: &mut StageContext<'_>) -> Result<StageOutcome> {
     if let Some(avg) = run.weights.remove(EMA_ON_DISK) {
         run.weights.insert("skill".into(), avg);
     }
-    let summary = serde_json::json!({ "ema_decay": ctx.cfg.vae.ema_decay });
+    let summary = serde_json::json!({ "ema_decay": ctx.cfg.vae.ema_decay, "policy_state_noise": ctx.cfg.vae.policy_state_noise });
     Ok(run.outcome("best_val_loss", summary, ctx.device))
 }

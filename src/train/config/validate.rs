@@ -123,6 +123,7 @@ impl TrainConfig {
         non_negative("vae.beta", v.beta)?;
         positive("vae.min_snr_gamma", v.min_snr_gamma)?;
         within("vae.ema_decay", v.ema_decay, (0.0, true), (1.0, false))?;
+        non_negative("vae.policy_state_noise", v.policy_state_noise)?;
 
         let g = &self.diffusion;
         stage_loop("diffusion", g.batch, &g.adam, g.eval_every, g.checkpoint_every)?;
