@@ -29,6 +29,11 @@ def _sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def _number(block: dict, key: str) -> float:
+    v = block.get(key)
+    return float("nan") if v is None else float(v)
+
+
 def rows(runs: list[Path]) -> list[dict]:
     out = []
     for run in runs:
@@ -44,8 +49,8 @@ def rows(runs: list[Path]) -> list[dict]:
             "run": str(run),
             "seed": cfg.get("seed"),
             "val_td": float(qv["final_val_td"]),
-            "train_td": float(qv.get("final_td_abs_ema") or float("nan")),
-            "v_mean": float(qv.get("final_v_mean_ema") or float("nan")),
+            "train_td": _number(qv, "final_td_abs_ema"),
+            "v_mean": _number(qv, "final_v_mean_ema"),
             "shared": tuple(_sha(run / "weights" / f) for f in SHARED),
         })
     first = out[0]
@@ -54,7 +59,7 @@ def rows(runs: list[Path]) -> list[dict]:
             raise SystemExit(f"{r['run']}: trained on {r['dataset']}, {first['run']} on {first['dataset']}; "
                              "TD errors under different rewards are not comparable")
         if r["shared"] != first["shared"]:
-            raise SystemExit(f"{r['run']}: its skill or denoiser differs from {out[0]['run']}'s; "
+            raise SystemExit(f"{r['run']}: its skill or denoiser differs from {first['run']}'s; "
                              "the held-out TD errors of different stages 1 and 2 are not comparable")
     return sorted(out, key=lambda r: r["val_td"])
 
