@@ -133,3 +133,53 @@ def test_revaluation_check_splits_the_test_on_the_datas_own_windows(files):
     rows = np.flatnonzero(d["infos/demo"][:-20] == d["infos/demo"][20:])
     prog = b.value(b.normalize(d["observations"][rows + 20])) - b.value(b.normalize(d["observations"][rows]))
     assert prog.min() <= r["progress_percentiles"]["5"] and r["progress_percentiles"]["95"] <= prog.max()
+
+
+def test_margin_check_replays_the_servers_test_on_the_datas_windows(files, capsys):
+    """The offline margin: each window's gaps are V(s_{t+h}) − V(ŝ_{t+H}) of its own rows and
+    encoder latent, windows stay in one demonstration, and the calibrated margin interrupts at most
+    α of them (the smallest such margin, never below the paper's 0)."""
+    from client_harness import REPO
+
+    from diar_sim.checks import cli as checks_cli
+    from diar_sim.checks.margin import _read, calibrated_margin, margin_check, window_gaps
+    from diar_sim.model_np import Bundle
+
+    bundle = str(REPO / "tests" / "fixtures" / "bundles" / "tiny-kitchen")
+    path = str(files["kitchen-partial"])
+    b = Bundle(bundle)
+    obs, act, resets = _read(path)
+    demo = h5py.File(path, "r")["infos/demo"][:]
+    np.testing.assert_array_equal(resets, np.append(demo[1:] != demo[:-1], True))
+
+    # One window by hand: the state decoder's mean from (s_t, encoder mean), V along the recorded rows.
+    t, h = 5, b.horizon
+    s = b.normalize(obs[t : t + h])[None]
+    z, _ = b.encode(s, act[t : t + h][None].astype(np.float64))
+    v_hat = b.value(b.predict_future(b.normalize(obs[t])[None], z)[0])[0]
+    want = b.value(b.normalize(obs[t : t + h])) - v_hat
+    np.testing.assert_allclose(window_gaps(b, obs, act, np.array([t]))[0], want, rtol=1e-9, atol=1e-9)
+
+    r = margin_check(bundle, path, windows=300, seed=2, alphas=(0.1, 0.5))
+    assert r["windows"] == 300 and r["horizon"] == 20
+    assert margin_check(bundle, path, windows=300, seed=2, alphas=(0.1, 0.5)) == r, "seeded"
+    m01, m05 = r["calibrated_margin"]["0.1"], r["calibrated_margin"]["0.5"]
+    assert 0.0 <= m05 <= m01
+    rates = r["interrupted_at_margin"]
+    for m, alpha in ((m01, 0.1), (m05, 0.5)):
+        assert rates[str(m)] <= alpha
+    assert rates["0.0"] >= rates[str(m05)] >= rates[str(m01)]
+    assert 0 <= r["fails_at_plan_step_0"] <= 1
+
+    # The quantile rule itself: the smallest margin with at most α above it, clamped at 0.
+    x = np.arange(100.0)
+    assert calibrated_margin(x, 0.1) == 89.0 and np.mean(x > 89.0) <= 0.1 < np.mean(x > 88.0)
+    assert calibrated_margin(np.r_[np.zeros(95), np.full(5, 7.0)], 0.1) == 0.0, "ties at the top stay below the rate"
+    assert calibrated_margin(np.r_[np.zeros(85), np.full(15, 7.0)], 0.1) == 7.0
+    assert calibrated_margin(x - 1000.0, 0.1) == 0.0, "never stricter than the paper's margin 0"
+    with pytest.raises(ValueError):
+        calibrated_margin(x, 0.0)
+
+    assert checks_cli.main(["margin", "--bundle", bundle, "--dataset", path, "--windows", "50", "--alpha", "0.2"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert set(printed["calibrated_margin"]) == {"0.2"} and printed["windows"] == 50

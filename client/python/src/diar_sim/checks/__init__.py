@@ -13,6 +13,7 @@
     python -m diar_sim.checks q-latent --bundle DIR --dataset ANTMAZE.hdf5 [--segments 2000]
     python -m diar_sim.checks demo-replay --bundle DIR --dataset KITCHEN.hdf5 [--demos 10]
     python -m diar_sim.checks revaluation --server HOST:PORT --model NAME --env kitchen-mixed [--episodes 20]
+    python -m diar_sim.checks margin --bundle DIR --dataset FILE.hdf5 [--windows 4000] [--alpha 0.1]
 
 * ``skill-replay``: encodes held-out dataset segments with the bundle's encoder (numpy
   re-implementation, :mod:`diar_sim.model_np`), puts the ball at each segment's start state and
@@ -66,6 +67,11 @@
   the decoder's ŝ_{t+H}); with the fraction of steps that would re-plan at several margins, by
   plan step, and V's rank correlation with the realised discounted reward-to-go
   (:mod:`diar_sim.checks.revaluation_kitchen`).
+* ``margin``: Adaptive Revaluation's margin set offline. The server's test is replayed on the
+  dataset's own H-step windows, each with its own encoder latent; a window is interrupted at a
+  margin when the test fails at some step of it. Reports the interruption rate at margin 0 and
+  the smallest margin at which at most a fraction α of the windows is interrupted, clamped at 0
+  (:mod:`diar_sim.checks.margin`).
 * ``value-map``: V(x, y, vx = vy = 0) on a grid over the maze, drawn as a heat-map PNG with the
   walls and the evaluation goal; reports whether V rises toward the goal (Spearman of the cells'
   mean V with minus their shortest-path distance to the goal cell). ``--maze antmaze-*`` does the
@@ -82,6 +88,7 @@ from .demo_replay_kitchen import demo_replay_kitchen
 from .execute import execute_skill, held_flags
 from .hold import hold_check
 from .loss_curves import loss_curves
+from .margin import calibrated_margin, margin_check
 from .maze_paths import cell_distances, cell_of, goal_path_distances
 from .q_latent_antmaze import q_latent_antmaze
 from .rank_antmaze import rank_check_antmaze
@@ -94,8 +101,8 @@ from .value_map import value_map
 from .value_map_antmaze import value_map_antmaze
 
 __all__ = [
-    "antmaze_skill_replay", "average_ranks", "cell_distances", "cell_of", "demo_replay_kitchen", "execute_skill",
+    "antmaze_skill_replay", "average_ranks", "calibrated_margin", "cell_distances", "cell_of", "demo_replay_kitchen", "execute_skill",
     "goal_path_distances",
-    "held_flags", "hold_check", "loss_curves", "main", "q_latent_antmaze", "rank_check_antmaze", "revaluation_kitchen", "sampler_check", "skill_replay", "spearman",
+    "held_flags", "hold_check", "loss_curves", "main", "margin_check", "q_latent_antmaze", "rank_check_antmaze", "revaluation_kitchen", "sampler_check", "skill_replay", "spearman",
     "spearman_with_ties", "value_map", "value_map_antmaze",
 ]

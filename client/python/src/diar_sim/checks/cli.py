@@ -9,6 +9,7 @@ import sys
 from .demo_replay_kitchen import demo_replay_kitchen
 from .hold import hold_check
 from .loss_curves import loss_curves
+from .margin import ALPHAS, margin_check
 from .q_latent_antmaze import q_latent_antmaze
 from .rank_antmaze import rank_check_antmaze
 from .revaluation_kitchen import revaluation_kitchen
@@ -92,8 +93,17 @@ def main(argv=None) -> int:
     rv.add_argument("--gamma", type=float, default=0.995, help="Q/V's per-step discount (qv.gamma)")
     rv.add_argument("--bundle", default=None, help="with --dataset: also split the test on the data's own windows")
     rv.add_argument("--dataset", default=None, help="the kitchen HDF5 file the bundle was trained on")
+    mg = sub.add_parser("margin", help="Adaptive Revaluation's margin from the data's own windows (offline)")
+    mg.add_argument("--bundle", required=True)
+    mg.add_argument("--dataset", required=True, help="the HDF5 file the bundle was trained on")
+    mg.add_argument("--windows", type=int, default=4000)
+    mg.add_argument("--seed", type=int, default=0)
+    mg.add_argument("--alpha", type=float, action="append", default=None,
+                    help=f"interruption rate of the data's windows to calibrate for (repeatable; default {list(ALPHAS)})")
     a = ap.parse_args(argv)
-    if a.cmd == "revaluation":
+    if a.cmd == "margin":
+        res = margin_check(a.bundle, a.dataset, a.windows, a.seed, tuple(a.alpha or ALPHAS))
+    elif a.cmd == "revaluation":
         res = revaluation_kitchen(a.server, a.model, a.env, a.episodes, a.seed, a.gamma,
                                   bundle=a.bundle, dataset=a.dataset)
     elif a.cmd == "demo-replay":
