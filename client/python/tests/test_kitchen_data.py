@@ -142,14 +142,15 @@ def test_margin_check_replays_the_servers_test_on_the_datas_windows(files, capsy
     from client_harness import REPO
 
     from diar_sim.checks import cli as checks_cli
-    from diar_sim.checks.margin import _read, calibrated_margin, margin_check, window_gaps
+    from diar_sim.checks.margin import calibrated_margin, margin_check, window_gaps
+    from diar_sim.checks.segments import read_episodes
     from diar_sim.model_np import Bundle
 
     bundle = str(REPO / "tests" / "fixtures" / "bundles" / "tiny-kitchen")
     path = str(files["kitchen-partial"])
     b = Bundle(bundle)
-    obs, act, resets = _read(path)
-    demo = h5py.File(path, "r")["infos/demo"][:]
+    obs, act, resets = read_episodes(path)
+    demo = _read(path)[0]["infos/demo"]
     np.testing.assert_array_equal(resets, np.append(demo[1:] != demo[:-1], True))
 
     # One window by hand: the state decoder's mean from (s_t, encoder mean), V along the recorded rows.

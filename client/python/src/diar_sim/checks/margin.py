@@ -8,9 +8,9 @@ H-step windows, each with its own encoder latent z = E[q(z | s, a)], ŝ_{t+H} th
 mean for (s_t, z) and s_{t+h} the window's recorded states.
 
 A window is **interrupted** at a margin m when the test fails at some h in 0..H-1:
-max_h V(s_{t+h}) - V(ŝ_{t+H}) > m. The calibrated margin for a rate α is the (1 - α) quantile
-of that per-window maximum: the smallest margin at which at most a fraction α of the data's
-recorded skills would be cut short as recorded. It is clamped at 0 (the paper's rule) when the
+max_h V(s_{t+h}) - V(ŝ_{t+H}) > m. The calibrated margin for a rate α is the smallest margin at
+which at most a fraction α of the data's recorded skills would be cut short as recorded (an
+upper quantile of that per-window maximum). It is clamped at 0 (the paper's rule) when the
 data already pass the test that often at margin 0, so it never makes the test stricter than the
 paper's. The rule reads only the bundle and its training data; the evaluation env is never
 consulted.
@@ -23,29 +23,15 @@ from __future__ import annotations
 import numpy as np
 
 from ..model_np import Bundle
-from .segments import dataset_windows, read_dataset, window_starts
+from .revaluation_kitchen import percentiles
+from .segments import dataset_windows, read_episodes, require_dims, window_starts
 
 ALPHAS = (0.05, 0.1, 0.2)
-PERCENTILES = [5, 25, 50, 75, 95]
-
-
-def _read(dataset: str):
-    """(observations (N, obs), actions (N, act), resets (N,) bool): resets[t] when row t + 1
-    starts another episode."""
-    import h5py
-
-    with h5py.File(dataset, "r") as f:
-        if "infos/demo" in f:
-            obs, act, demo = f["observations"][:], f["actions"][:], f["infos/demo"][:]
-            return obs, act, np.append(demo[1:] != demo[:-1], True)
-    _, obs, act, resets = read_dataset(dataset)
-    return obs, act, resets
 
 
 def window_gaps(b: Bundle, obs, act, starts) -> np.ndarray:
     """The test's gap V(s_{t+h}) - V(ŝ_{t+H}) (S, H) on the windows starting at ``starts``, h = 0..H-1,
     ŝ_{t+H} the state decoder's mean for the window's first state and its encoder mean."""
-    h = b.horizon
     s_seq, a_seq = dataset_windows(b, obs, act, starts)
     z, _ = b.encode(s_seq, a_seq)
     v_future = b.value(b.predict_future(s_seq[:, 0], z)[0])
@@ -66,10 +52,8 @@ def margin_check(bundle: str, dataset: str, windows: int = 4000, seed: int = 0, 
     """See the module doc: the interruption rate of the data's windows at margin 0, at each
     calibrated margin, and the per-step failure rate, for ``windows`` windows drawn with ``seed``."""
     b = Bundle(bundle)
-    obs, act, resets = _read(dataset)
-    if obs.shape[1] != len(b.obs_mean) or act.shape[1] != len(b.act_mean):
-        raise SystemExit(f"the bundle takes {len(b.obs_mean)}-dim observations and {len(b.act_mean)}-dim "
-                         f"actions; {dataset} has {obs.shape[1]} and {act.shape[1]}")
+    obs, act, resets = read_episodes(dataset)
+    require_dims(b, obs, act, dataset)
     starts = window_starts(len(obs), b.horizon, windows, np.random.default_rng(seed), resets)
     gaps = window_gaps(b, obs, act, starts)
     max_gap = gaps.max(axis=1)
@@ -80,6 +64,6 @@ def margin_check(bundle: str, dataset: str, windows: int = 4000, seed: int = 0, 
         "interrupted_at_margin": {str(m): float(np.mean(max_gap > m)) for m in at},
         "fails_per_step_at_margin": {str(m): float(np.mean(gaps > m)) for m in at},
         "fails_at_plan_step_0": float(np.mean(gaps[:, 0] > 0)),
-        "max_gap_percentiles": dict(zip(map(str, PERCENTILES), np.percentile(max_gap, PERCENTILES).tolist())),
+        "max_gap_percentiles": percentiles(max_gap),
         "calibrated_margin": margins,
     }

@@ -28,35 +28,31 @@ from ..kitchen import model as km
 from ..kitchen.env import KitchenEnv
 from ..kitchen.tasks import get_task
 from .ranks import spearman_with_ties
-from .segments import dataset_windows, window_starts
+from .segments import dataset_windows, read_episodes, window_starts
 
 PERCENTILES = [5, 25, 50, 75, 95]
 
 
-def _percentiles(x) -> dict:
+def percentiles(x) -> dict:
+    """The 5th, 25th, 50th, 75th and 95th percentiles of ``x``, keyed by their rank as a string."""
     return dict(zip(map(str, PERCENTILES), np.percentile(x, PERCENTILES).tolist()))
 
 
 def data_windows(bundle: str, dataset: str, windows: int = 2000, seed: int = 0) -> dict:
     """V's view of the state decoder on ``windows`` random dataset windows within one
     demonstration each: V(s_{t+H}) − V(s_t) (progress) and V(s_{t+H}) − V(ŝ_{t+H}) (prediction)."""
-    import h5py
-
     from ..model_np import Bundle
 
     b = Bundle(bundle)
     h = b.horizon
-    with h5py.File(dataset, "r") as f:
-        obs, act, demo = f["observations"][:], f["actions"][:], f["infos/demo"][:]
-    # A demonstration ends after row t where the next row belongs to another one.
-    ends = np.append(demo[1:] != demo[:-1], True)
+    obs, act, ends = read_episodes(dataset)
     starts = window_starts(len(obs), h, windows, np.random.default_rng(seed), ends)
     s_seq, a_seq = dataset_windows(b, obs, act, starts)
     z, _ = b.encode(s_seq, a_seq)
     s0, s1 = b.normalize(obs[starts]), b.normalize(obs[starts + h])
     v0, v1, vp = b.value(s0), b.value(s1), b.value(b.predict_future(s0, z)[0])
-    return {"windows": int(len(starts)), "progress_percentiles": _percentiles(v1 - v0),
-            "prediction_percentiles": _percentiles(v1 - vp), "test_fails": float(np.mean(v0 > vp))}
+    return {"windows": int(len(starts)), "progress_percentiles": percentiles(v1 - v0),
+            "prediction_percentiles": percentiles(v1 - vp), "test_fails": float(np.mean(v0 > vp))}
 
 
 def trace_episode(c, model: str, env: KitchenEnv, seed: int, steps: int = km.MAX_EPISODE_STEPS,
@@ -135,9 +131,9 @@ def revaluation_kitchen(server: str, model: str, env_name: str, episodes: int = 
         "tasks_completed_mean": float(np.mean([e["completed"] for e in eps])),
         "v_scale": {"median": float(np.median(v_all)), "iqr": float(np.subtract(*np.percentile(v_all, [75, 25])))},
         "fires_at_margin": {str(m): float(np.mean(gap > m)) for m in margins},
-        "gap_percentiles": _percentiles(gap),
-        "progress_percentiles": _percentiles(progress),
-        "prediction_percentiles": _percentiles(prediction),
+        "gap_percentiles": percentiles(gap),
+        "progress_percentiles": percentiles(progress),
+        "prediction_percentiles": percentiles(prediction),
         "prediction_below_reached": float(np.mean(prediction > 0)),
         "by_plan_step": by_h,
         # None when the realised reward-to-go is constant (no target ever satisfied).

@@ -46,6 +46,27 @@ def read_dataset(dataset: str):
     return maze, obs, act, resets
 
 
+def read_episodes(dataset: str):
+    """(observations (N, obs), actions (N, act), resets (N,) bool) of any of the project's D4RL-format
+    files: kitchen files (``infos/demo``) end an episode where the next row belongs to another
+    demonstration; maze2d and AntMaze files as :func:`read_dataset`."""
+    import h5py
+
+    with h5py.File(dataset, "r") as f:
+        if "infos/demo" in f:
+            obs, act, demo = f["observations"][:], f["actions"][:], f["infos/demo"][:]
+            return obs, act, np.append(demo[1:] != demo[:-1], True)
+    _, obs, act, resets = read_dataset(dataset)
+    return obs, act, resets
+
+
+def require_dims(b: Bundle, obs, act, what: str) -> None:
+    """SystemExit unless the bundle takes ``obs``' and ``act``'s widths (``what`` names the data)."""
+    if obs.shape[1] != len(b.obs_mean) or act.shape[1] != len(b.act_mean):
+        raise SystemExit(f"the bundle takes {len(b.obs_mean)}-dim observations and {len(b.act_mean)}-dim actions; "
+                         f"{what} has {obs.shape[1]} and {act.shape[1]}")
+
+
 def dataset_windows(b: Bundle, obs, act, starts):
     """The H-step windows starting at ``starts``: normalised states (S, H, obs) and actions
     (S, H, act)."""
@@ -79,9 +100,7 @@ def encoded_segments(b: Bundle, dataset: str, segments: int, seed: int):
     window states (S, H, obs), encoder mean and std (S, latent))."""
     h = b.horizon
     maze, obs, act, resets = read_dataset(dataset)
-    if obs.shape[1] != len(b.obs_mean) or act.shape[1] != len(b.act_mean):
-        raise SystemExit(f"the bundle takes {len(b.obs_mean)}-dim observations and {len(b.act_mean)}-dim actions; "
-                         f"{dataset} ({maze}) has {obs.shape[1]} and {act.shape[1]}")
+    require_dims(b, obs, act, f"{dataset} ({maze})")
     starts = window_starts(len(obs), h, segments, np.random.default_rng(seed), resets)
     s_seq, a_seq = dataset_windows(b, obs, act, starts)
     z, z_std = b.encode(s_seq, a_seq)
