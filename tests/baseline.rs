@@ -193,3 +193,23 @@ async fn an_action_bundle_is_served_beside_a_skill_bundle() {
         .unwrap_err();
     assert_eq!(bad.code(), tonic::Code::InvalidArgument);
 }
+
+#[test]
+fn a_reward_shift_trains_on_shifted_rewards_and_keeps_the_rewarded_count() {
+    let data = tiny_dataset();
+    let trained = |shift: f64| {
+        let mut cfg = tiny_baseline(BaselineAlgorithm::Iql);
+        cfg.data.reward_shift = shift;
+        let tmp = tempfile::tempdir().unwrap();
+        let m = diar::train::train_baseline(&cfg, &data, &TrainOptions::new(tmp.path()).dataset_name("tiny"), &mut Silent).unwrap();
+        assert_eq!(m.provenance.training["data"]["reward_shift"], shift, "the manifest records the shift");
+        let v_last = mean_of(&tmp.path().join("metrics/iql.jsonl"), "v_mean", false);
+        (m.provenance.training["summary"]["transitions_with_reward"].as_u64().unwrap(), v_last)
+    };
+    let (rewarded, v) = trained(0.0);
+    let (rewarded_shifted, v_shifted) = trained(-1.0);
+    assert!(rewarded > 0, "the tiny data have rewarded transitions");
+    assert_eq!(rewarded_shifted, rewarded, "the shift does not change which transitions were rewarded");
+    // Every target is lower by at least 1 (r − 1 and a bootstrap that falls with it): V follows.
+    assert!(v_shifted < v - 0.5, "V did not follow the shifted rewards ({v} -> {v_shifted})");
+}

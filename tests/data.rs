@@ -205,6 +205,32 @@ fn return_uses_rewards_t_to_t_plus_h_minus_one_with_gamma_powers() {
 }
 
 #[test]
+fn a_reward_shift_adds_the_constant_to_every_step_before_discounting() {
+    let d = coded(12, &[8], &[]);
+    let plain = SegmentIndex::build(&d, 3, 0.5, SplitMode::Continuous).unwrap();
+    let shifted = SegmentIndex::build(&d, 3, 0.5, SplitMode::Continuous).unwrap().with_reward_shift(-1.0).unwrap();
+    assert_eq!(shifted.reward_shift(), -1.0);
+    assert_eq!(plain.starts(), shifted.starts(), "the shift moves no boundary");
+    for id in 0..plain.len() {
+        let t = plain.start(id).unwrap() as f32;
+        // r_k − 1 = k: R = t + 0.5 (t + 1) + 0.25 (t + 2), terminal windows included.
+        let want = t + 0.5 * (t + 1.0) + 0.25 * (t + 2.0);
+        assert_eq!(shifted.segment_return(id).unwrap(), want, "t {t}");
+        assert_eq!(shifted.segment_return(id).unwrap(), plain.segment_return(id).unwrap() - 1.75);
+    }
+    let ids: Vec<usize> = (0..plain.len()).collect();
+    let (a, b) = (plain.gather(&ids).unwrap(), shifted.gather(&ids).unwrap());
+    assert_eq!(a.states, b.states);
+    assert_eq!(a.done, b.done);
+    assert!(a.returns.iter().zip(&b.returns).all(|(x, y)| *y == *x - 1.75));
+    assert_eq!((plain.shift_return(), shifted.shift_return()), (0.0, -1.75));
+    for bad in [f64::NAN, f64::INFINITY] {
+        let r = SegmentIndex::build(&d, 3, 0.5, SplitMode::Continuous).unwrap().with_reward_shift(bad);
+        assert!(matches!(r, Err(DataError::InvalidParameter { .. })), "{bad}");
+    }
+}
+
+#[test]
 fn done_only_where_the_window_ends_at_a_terminal() {
     let d = coded(12, &[8], &[3]);
     let idx = SegmentIndex::build(&d, 2, 0.9, SplitMode::Continuous).unwrap();

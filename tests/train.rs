@@ -223,6 +223,63 @@ fn the_ldcq_target_learns_records_itself_and_resumes_from_its_sampled_table() {
     }
 }
 
+#[test]
+fn a_run_seeded_from_a_bundle_trains_stage_3_in_the_bundles_units_and_refuses_mixing() {
+    use diar::train::from_bundle::seed_run;
+    let data = tiny_dataset();
+    let mut cfg = tiny_config();
+    (cfg.vae.max_steps, cfg.diffusion.max_steps, cfg.qv.steps) = (20, 20, 20);
+    (cfg.vae.eval_every, cfg.diffusion.eval_every, cfg.qv.eval_every) = (10, 10, 10);
+    let first = tempfile::tempdir().unwrap();
+    let shipped = run(&cfg, &data, first.path(), Stages::All, false).unwrap();
+    let bundle = first.path().join("bundle");
+
+    // Stage 3 again from the bundle alone, on the same data: the same Q and V as the run's own.
+    let again = tempfile::tempdir().unwrap();
+    let seed = seed_run(&bundle, again.path(), Stages::Qv).unwrap();
+    assert_eq!(serde_json::to_value(&seed.config).unwrap(), serde_json::to_value(with_dims(&cfg, &data)).unwrap());
+    assert_eq!(seed.statistics.obs_mean, shipped.normalization.obs_mean);
+    let opts = TrainOptions::new(again.path()).dataset_name("tiny").stages(Stages::Qv).seeded(&seed);
+    let m = diar::train::train(&seed.config, &data, &opts, &mut Silent).unwrap();
+    for net in ["skill", "denoiser", "q", "value"] {
+        same_tensors(&bundle.join(format!("{net}.safetensors")), &again.path().join(format!("bundle/{net}.safetensors")));
+    }
+    assert_eq!(summary(again.path())["seeded_from"]["version"], shipped.version.as_str());
+    assert!(m.provenance.notes.contains("taken from OUT/weights"), "{}", m.provenance.notes);
+
+    // On data whose statistics differ, the bundle's normalisation is kept, not recomputed.
+    let moved = data.observations().iter().enumerate().map(|(i, &v)| if i % 2 == 0 { v + 0.5 } else { v }).collect();
+    let other = Dataset::new(2, moved, 1, data.actions().to_vec(), data.rewards().to_vec(), data.terminals().to_vec(), data.timeouts().to_vec()).unwrap();
+    let elsewhere = tempfile::tempdir().unwrap();
+    let seed = seed_run(&bundle, elsewhere.path(), Stages::Qv).unwrap();
+    let opts = TrainOptions::new(elsewhere.path()).dataset_name("moved").stages(Stages::Qv).seeded(&seed);
+    let m = diar::train::train(&seed.config, &other, &opts, &mut Silent).unwrap();
+    assert_eq!(m.normalization, shipped.normalization);
+    assert_ne!(diar::data::Statistics::compute(&other).obs_mean, shipped.normalization.obs_mean);
+
+    // Refused: stage 1 (nothing earlier to seed), a run directory holding another skill, a
+    // tampered bundle.
+    assert!(seed_run(&bundle, tempfile::tempdir().unwrap().path(), Stages::Vae).is_err());
+    let mixed = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(mixed.path().join("weights")).unwrap();
+    std::fs::copy(again.path().join("weights/q.safetensors"), mixed.path().join("weights/skill.safetensors")).unwrap();
+    let e = seed_run(&bundle, mixed.path(), Stages::Qv).unwrap_err().to_string();
+    assert!(e.contains("other skill weights"), "{e}");
+    let mut bytes = std::fs::read(bundle.join("denoiser.safetensors")).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 1;
+    std::fs::write(bundle.join("denoiser.safetensors"), &bytes).unwrap();
+    let e = seed_run(&bundle, tempfile::tempdir().unwrap().path(), Stages::Qv).unwrap_err().to_string();
+    assert!(e.contains("sha256"), "{e}");
+}
+
+/// `cfg` with the dimensions training fills in from `data`.
+fn with_dims(cfg: &TrainConfig, data: &Dataset) -> TrainConfig {
+    let mut c = cfg.clone();
+    c.set_dims(data.obs_dim(), data.act_dim());
+    c
+}
+
 /// The metrics log of `stage` in `dir` without its wall-clock column.
 fn logged(dir: &Path, stage: &str) -> Vec<serde_json::Map<String, serde_json::Value>> {
     let mut rows = read_metrics(&dir.join(format!("metrics/{stage}.jsonl"))).unwrap();
@@ -448,6 +505,9 @@ fn every_impossible_setting_is_refused_before_any_work_naming_its_field() {
     let mut c = good.clone();
     c.data.val_fraction = f64::NAN;
     assert!(c.validate().unwrap_err().to_string().contains("data.val_fraction"));
+    let mut c = good.clone();
+    c.data.reward_shift = f64::NEG_INFINITY;
+    assert!(c.validate().unwrap_err().to_string().contains("data.reward_shift"));
     // A valid horizon longer than the dataset leaves no segment to train on.
     let mut c = good.clone();
     c.data.horizon = data.len() + 1;

@@ -2,7 +2,7 @@
 //!
 //! ```text
 //! diar train {vae|diffusion|qv|all|iql|td3bc} --dataset FILE.hdf5 --out RUN_DIR [--preset paper|cpu|paper-antmaze|cpu-antmaze|paper-kitchen|cpu-kitchen]
-//!            [--config train.toml] [--resume] [--seed S] [--device cpu|cuda[:N]]
+//!            [--from-bundle BUNDLE_DIR] [--config train.toml] [--resume] [--seed S] [--device cpu|cuda[:N]]
 //!            [--KEY VALUE]... [--set KEY=VALUE]...
 //! diar config [--preset P] [--config train.toml] [--KEY VALUE]... [--set ...] [--format json|toml]
 //!                                               print the resolved, checked configuration (JSON)
@@ -11,6 +11,10 @@
 //! diar plot RUN_DIR                             redraw RUN_DIR/plots/<stage>.png from the metrics logs
 //! diar inspect BUNDLE_DIR [--device ...]        verify a bundle and print its manifest summary
 //! ```
+//!
+//! `--from-bundle` (stages `diffusion` and `qv`) starts from a bundle instead of a preset: its
+//! earlier stages' networks, its training configuration and its normalisation (see
+//! `diar::train::from_bundle`); `--config`, the per-key flags and `--set` apply on top.
 //!
 //! `--device` defaults to the environment variable `DIAR_DEVICE`, else `cpu`.
 
@@ -45,9 +49,9 @@ enum StageArg {
 
 #[derive(clap::Args)]
 struct ConfigArgs {
-    /// Hyper-parameter preset.
-    #[arg(long, default_value = "cpu", value_parser = TrainConfig::PRESETS)]
-    preset: String,
+    /// Hyper-parameter preset [default: cpu].
+    #[arg(long, value_parser = TrainConfig::PRESETS)]
+    preset: Option<String>,
     /// TOML file overriding the preset (any subset of the keys `diar config` prints).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -123,6 +127,10 @@ enum Command {
         /// Continue from the run directory's checkpoints.
         #[arg(long)]
         resume: bool,
+        /// Start stage `diffusion` or `qv` from this bundle's earlier networks, training
+        /// configuration (instead of `--preset`) and normalisation.
+        #[arg(long, value_name = "BUNDLE_DIR", conflicts_with = "preset")]
+        from_bundle: Option<PathBuf>,
         #[command(flatten)]
         cfg: ConfigArgs,
         #[command(flatten)]
@@ -152,7 +160,11 @@ enum Command {
 }
 
 fn resolve(args: &ConfigArgs) -> Result<TrainConfig> {
-    let mut cfg = TrainConfig::preset(&args.preset).context("unknown preset")?;
+    resolve_on(TrainConfig::preset(args.preset.as_deref().unwrap_or("cpu")).context("unknown preset")?, args)
+}
+
+/// `args` applied on top of `cfg`, the networks' dimensions filled in, checked.
+fn resolve_on(mut cfg: TrainConfig, args: &ConfigArgs) -> Result<TrainConfig> {
     if let Some(path) = &args.config {
         let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
         let patch: toml::Value = toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
@@ -248,11 +260,28 @@ fn main() -> Result<()> {
         _ => {}
     }
     match cli.command {
-        Command::Train { stage, dataset, out, resume, cfg, device } => {
-            let mut config = resolve(&cfg)?;
+        Command::Train { stage, dataset, out, resume, from_bundle, cfg, device } => {
+            let seed = match &from_bundle {
+                Some(bundle) => {
+                    let stages = match stage {
+                        StageArg::Diffusion => Stages::Diffusion,
+                        StageArg::Qv => Stages::Qv,
+                        _ => bail!("--from-bundle trains stage diffusion or qv only"),
+                    };
+                    let seed = diar::train::from_bundle::seed_run(bundle, &out, stages)
+                        .with_context(|| format!("seeding {} from {}", out.display(), bundle.display()))?;
+                    eprintln!("seeded {} from {} ({})", out.display(), bundle.display(), seed.record["version"]);
+                    Some(seed)
+                }
+                None => None,
+            };
+            let mut config = match &seed {
+                Some(s) => resolve_on(s.config.clone(), &cfg)?,
+                None => resolve(&cfg)?,
+            };
             let device = device.device.open()?;
             let stem = dataset.file_stem().and_then(|s| s.to_str()).unwrap_or("dataset").to_string();
-            if cfg.name.is_none() {
+            if cfg.name.is_none() && seed.is_none() {
                 // maze2d-umaze-v1 → maze2d-umaze
                 config.name = stem.trim_end_matches(|c: char| c.is_ascii_digit()).trim_end_matches("-v").to_string();
             }
@@ -265,7 +294,10 @@ fn main() -> Result<()> {
                 StageArg::Qv => Stages::Qv,
                 StageArg::All | StageArg::Iql | StageArg::Td3bc => Stages::All,
             };
-            let opts = TrainOptions::new(&out).dataset_name(&stem).stages(stages).resume(resume).device(device);
+            let mut opts = TrainOptions::new(&out).dataset_name(&stem).stages(stages).resume(resume).device(device);
+            if let Some(seed) = &seed {
+                opts = opts.seeded(seed);
+            }
             let notes = match stage {
                 StageArg::Iql | StageArg::Td3bc => {
                     config.baseline.algorithm = if matches!(stage, StageArg::Iql) { BaselineAlgorithm::Iql } else { BaselineAlgorithm::Td3bc };

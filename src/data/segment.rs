@@ -3,7 +3,9 @@
 //! Segment `t` (its start step) covers steps t..t+H:
 //!
 //! * states s_t … s_{t+H−1} and actions a_t … a_{t+H−1};
-//! * return R = Σ_{j<H} γ^j r_{t+j} (rewards t … t+H−1, accumulated in f64);
+//! * return R = Σ_{j<H} γ^j (r_{t+j} + c) (rewards t … t+H−1, accumulated in f64), where c is the
+//!   index's reward shift ([`SegmentIndex::with_reward_shift`]; 0 unless set, IQL's antmaze
+//!   recipe uses −1);
 //! * next state s_{t+H}: **exactly observation t+H**, the state after the window's last action
 //!   (LDCQ used s_{t+H−1}, valvarl s_{t+H+1}; both are off by one);
 //! * done: whether a terminal occurs in t..t+H. Terminals always end a trajectory, so a terminal can
@@ -28,6 +30,7 @@ pub struct SegmentIndex<'a> {
     data: &'a Dataset,
     horizon: usize,
     gamma: f64,
+    reward_shift: f64,
     mode: SplitMode,
     starts: Vec<usize>,
 }
@@ -83,6 +86,7 @@ impl std::fmt::Debug for SegmentIndex<'_> {
             .field("dataset", self.data)
             .field("horizon", &self.horizon)
             .field("gamma", &self.gamma)
+            .field("reward_shift", &self.reward_shift)
             .field("mode", &self.mode)
             .field("segments", &self.starts.len())
             .finish()
@@ -130,7 +134,22 @@ impl<'a> SegmentIndex<'a> {
                 starts.push(e + 1 - h);
             }
         }
-        Ok(Self { data, horizon, gamma, mode, starts })
+        Ok(Self { data, horizon, gamma, reward_shift: 0.0, mode, starts })
+    }
+
+    /// The same index with every step's reward read as r + `shift` (a finite constant). The
+    /// data are not touched: only [`Self::segment_return`] and gathered returns see the shift.
+    pub fn with_reward_shift(mut self, shift: f64) -> Result<Self, DataError> {
+        if !shift.is_finite() {
+            return Err(DataError::InvalidParameter { name: "reward_shift".into(), reason: format!("{shift} is not finite") });
+        }
+        self.reward_shift = shift;
+        Ok(self)
+    }
+
+    /// The constant added to every step's reward.
+    pub fn reward_shift(&self) -> f64 {
+        self.reward_shift
     }
 
     /// The indexed dataset.
@@ -204,16 +223,27 @@ impl<'a> SegmentIndex<'a> {
         self.data.observation(step)
     }
 
-    /// Discounted return Σ_{j<H} γ^j r_{t+j} of segment `id`.
+    /// Discounted return Σ_{j<H} γ^j (r_{t+j} + shift) of segment `id`.
     pub fn segment_return(&self, id: usize) -> Option<f32> {
         let t = self.start(id)?;
         let rewards = self.data.rewards().get(t..t + self.horizon)?;
         let (mut acc, mut discount) = (0.0f64, 1.0f64);
         for &r in rewards {
-            acc += discount * r as f64;
+            acc += discount * (r as f64 + self.reward_shift);
             discount *= self.gamma;
         }
         Some(acc as f32)
+    }
+
+    /// The return of a segment whose rewards are all 0: the shift's part of every return,
+    /// Σ_{j<H} γ^j·shift (0 without a shift). A return above it had some reward.
+    pub fn shift_return(&self) -> f32 {
+        let (mut acc, mut discount) = (0.0f64, 1.0f64);
+        for _ in 0..self.horizon {
+            acc += discount * (0.0 + self.reward_shift);
+            discount *= self.gamma;
+        }
+        acc as f32
     }
 
     /// Number of segments that end at a terminal.

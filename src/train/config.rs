@@ -47,11 +47,15 @@ pub struct DataConfig {
     pub split: Split,
     /// Fraction of segments held out for validation.
     pub val_fraction: f64,
+    /// A constant added to every step's reward before returns are formed (0: the data's own
+    /// rewards). IQL's and CORL's AntMaze recipe trains on r − 1 (`-1.0`); the served Q and V
+    /// are then in the shifted units, so revaluation's margin is too.
+    pub reward_shift: f64,
 }
 
 impl Default for DataConfig {
     fn default() -> Self {
-        Self { horizon: 30, gamma: 0.995, split: Split::Continuous, val_fraction: 0.05 }
+        Self { horizon: 30, gamma: 0.995, split: Split::Continuous, val_fraction: 0.05, reward_shift: 0.0 }
     }
 }
 

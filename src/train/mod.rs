@@ -17,7 +17,7 @@
 //! validation segments), [`random`] (seeded draws), [`batch`] (batch tensors), [`encode`]
 //! (segments → latents), [`losses`], [`adam`], [`ema`] (weight averages), [`per`],
 //! [`checkpoint`] (tensor files and resumable state), [`progress`] (events), `export` (the
-//! bundle), `plot` (loss curves).
+//! bundle), `plot` (loss curves); [`from_bundle`] seeds a run's earlier stages from a bundle.
 
 pub mod adam;
 pub mod baseline;
@@ -28,6 +28,7 @@ pub mod denoiser;
 pub mod ema;
 pub mod encode;
 mod export;
+pub mod from_bundle;
 pub mod losses;
 pub mod per;
 mod pipeline;

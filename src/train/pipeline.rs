@@ -54,12 +54,25 @@ pub struct TrainOptions {
     pub resume: bool,
     /// The device the networks train on (the bundle is written from the CPU either way).
     pub device: Device,
+    /// Normalisation to train with instead of the dataset's own (a run seeded from a bundle:
+    /// [`super::from_bundle`]).
+    pub statistics: Option<Statistics>,
+    /// Where the run's earlier-stage weights came from, recorded in the summary as `seeded_from`.
+    pub seeded_from: Option<serde_json::Value>,
 }
 
 impl TrainOptions {
     /// All stages into `out`, from scratch, on the CPU, for a dataset named `dataset`.
     pub fn new(out: impl Into<PathBuf>) -> Self {
-        Self { out: out.into(), dataset_name: "dataset".into(), stages: Stages::All, resume: false, device: Device::Cpu }
+        Self {
+            out: out.into(),
+            dataset_name: "dataset".into(),
+            stages: Stages::All,
+            resume: false,
+            device: Device::Cpu,
+            statistics: None,
+            seeded_from: None,
+        }
     }
 
     /// The dataset's name.
@@ -85,6 +98,14 @@ impl TrainOptions {
         self.device = device;
         self
     }
+
+    /// Trains with a bundle's normalisation and records it as the run's seed (see
+    /// [`super::from_bundle::seed_run`], which also writes the bundle's weights into `out`).
+    pub fn seeded(mut self, seed: &super::from_bundle::BundleSeed) -> Self {
+        self.statistics = Some(seed.statistics.clone());
+        self.seeded_from = Some(seed.record.clone());
+        self
+    }
 }
 
 /// Trains the stages of `opts` with the hyper-parameters `cfg` on `data`; returns the manifest
@@ -96,7 +117,8 @@ pub fn train(cfg: &TrainConfig, data: &Dataset, opts: &TrainOptions, progress: &
     cfg.set_dims(data.obs_dim(), data.act_dim());
     cfg.validate()?;
     let t0 = std::time::Instant::now();
-    let seg = SegmentIndex::build(data, cfg.data.horizon, cfg.data.gamma, cfg.data.split.into())?;
+    let seg = SegmentIndex::build(data, cfg.data.horizon, cfg.data.gamma, cfg.data.split.into())?
+        .with_reward_shift(cfg.data.reward_shift)?;
     if seg.is_empty() {
         let reason = format!("{} leaves no segment in a dataset of {} transitions", cfg.data.horizon, data.len());
         return Err(Error::invalid("data.horizon", reason));
@@ -104,7 +126,20 @@ pub fn train(cfg: &TrainConfig, data: &Dataset, opts: &TrainOptions, progress: &
     progress.message(&format!("{} segments of H = {} indexed in {:.2} s", seg.len(), cfg.data.horizon, t0.elapsed().as_secs_f64()));
     // Every segment but the validation ones trains (at least one of each from two segments on).
     let split = DataSplit::new(seg.len(), cfg.data.val_fraction, &mut stage_rng(cfg.seed, "split"));
-    let stats = Statistics::compute(data);
+    let stats = match &opts.statistics {
+        Some(s) if s.obs_mean.len() != data.obs_dim() || s.act_mean.len() != data.act_dim() => {
+            let reason = format!(
+                "the given normalisation is for obs {} / act {}, the dataset has {} / {}",
+                s.obs_mean.len(),
+                s.act_mean.len(),
+                data.obs_dim(),
+                data.act_dim()
+            );
+            return Err(Error::invalid("dataset", reason));
+        }
+        Some(s) => s.clone(),
+        None => Statistics::compute(data),
+    };
     let out = opts.out.as_path();
     // The bundle written after each stage must pass the manifest's checks (name, sizes).
     export::manifest(&cfg, &stats, data, &opts.dataset_name).validate_structure(&out.join("bundle").join(MANIFEST_FILE))?;
@@ -116,6 +151,9 @@ pub fn train(cfg: &TrainConfig, data: &Dataset, opts: &TrainOptions, progress: &
         .ok()
         .and_then(|b| serde_json::from_slice(&b).ok())
         .unwrap_or_else(|| serde_json::json!({}));
+    if let Some(seed) = &opts.seeded_from {
+        summary["seeded_from"] = seed.clone();
+    }
     let finish = |o: StageOutcome, stage: &str, summary: &mut serde_json::Value, progress: &mut dyn Progress| -> Result<Manifest> {
         for (name, w) in &o.weights {
             save_tensors(&run.weights(name), w)?;

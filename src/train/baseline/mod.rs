@@ -68,7 +68,7 @@ pub fn train_baseline(cfg: &TrainConfig, data: &Dataset, opts: &TrainOptions, pr
     cfg.set_dims(data.obs_dim(), data.act_dim());
     cfg.validate()?;
     let b = &cfg.baseline;
-    let seg = SegmentIndex::build(data, 1, 1.0, cfg.data.split.into())?;
+    let seg = SegmentIndex::build(data, 1, 1.0, cfg.data.split.into())?.with_reward_shift(cfg.data.reward_shift)?;
     if seg.is_empty() {
         return Err(Error::invalid("dataset", "holds no transition with a successor"));
     }
@@ -83,7 +83,7 @@ pub fn train_baseline(cfg: &TrainConfig, data: &Dataset, opts: &TrainOptions, pr
     let buf = Buffer::transitions(&seg, &stats, &split.train)?;
     let val_ids: Vec<usize> = split.val.iter().copied().take(b.val_transitions).collect();
     let val = Buffer::transitions(&seg, &stats, &val_ids)?;
-    let rewarded = buf.returns.iter().filter(|&&r| r > 0.0).count();
+    let rewarded = buf.returns.iter().filter(|&&r| r > seg.shift_return()).count();
     progress.message(&format!(
         "{} transitions ({rewarded} with reward), {} held out, in {:.1} s",
         buf.len,

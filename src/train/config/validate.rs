@@ -87,6 +87,9 @@ impl TrainConfig {
         fraction("data.gamma", d.gamma)?;
         // An empty training split is impossible below 1 (at least one segment stays for training).
         within("data.val_fraction", d.val_fraction, (0.0, true), (1.0, false))?;
+        if !d.reward_shift.is_finite() {
+            return Err(Error::invalid("data.reward_shift", format!("must be finite, got {}", d.reward_shift)));
+        }
 
         let m = &self.models;
         let s = &m.skill;

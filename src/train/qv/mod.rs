@@ -219,7 +219,7 @@ pub fn train(ctx: &mut StageContext<'_>, skill_weights: &HashMap<String, Tensor>
     let val_ids: Vec<usize> = strided(&ctx.split.val).into_iter().take(c.val_segments).collect();
     let mut val = Buffer::build(&encoder, &val_ids, ctx.progress)?;
     let buffer_seconds = t0.elapsed().as_secs_f64();
-    let reward_segments = buf.returns.iter().filter(|&&r| r > 0.0).count();
+    let reward_segments = buf.returns.iter().filter(|&&r| r > ctx.seg.shift_return()).count();
     ctx.progress.message(&format!(
         "replay buffer: {} segments ({} with reward), {} held out, in {buffer_seconds:.1} s",
         buf.len, reward_segments, val.len
