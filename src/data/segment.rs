@@ -227,20 +227,21 @@ impl<'a> SegmentIndex<'a> {
     pub fn segment_return(&self, id: usize) -> Option<f32> {
         let t = self.start(id)?;
         let rewards = self.data.rewards().get(t..t + self.horizon)?;
-        let (mut acc, mut discount) = (0.0f64, 1.0f64);
-        for &r in rewards {
-            acc += discount * (r as f64 + self.reward_shift);
-            discount *= self.gamma;
-        }
-        Some(acc as f32)
+        Some(self.discounted(rewards.iter().copied()))
     }
 
     /// The return of a segment whose rewards are all 0: the shift's part of every return,
     /// Σ_{j<H} γ^j·shift (0 without a shift). A return above it had some reward.
     pub fn shift_return(&self) -> f32 {
+        self.discounted(std::iter::repeat_n(0.0, self.horizon))
+    }
+
+    /// Σ_j γ^j (r_j + shift) over `rewards`, accumulated in f64 (one order of operations for
+    /// [`Self::segment_return`] and [`Self::shift_return`], so an all-zero window equals the latter exactly).
+    fn discounted(&self, rewards: impl Iterator<Item = f32>) -> f32 {
         let (mut acc, mut discount) = (0.0f64, 1.0f64);
-        for _ in 0..self.horizon {
-            acc += discount * (0.0 + self.reward_shift);
+        for r in rewards {
+            acc += discount * (r as f64 + self.reward_shift);
             discount *= self.gamma;
         }
         acc as f32
