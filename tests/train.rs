@@ -227,9 +227,7 @@ fn the_ldcq_target_learns_records_itself_and_resumes_from_its_sampled_table() {
 fn a_run_seeded_from_a_bundle_trains_stage_3_in_the_bundles_units_and_refuses_mixing() {
     use diar::train::from_bundle::seed_run;
     let data = tiny_dataset();
-    let mut cfg = tiny_config();
-    (cfg.vae.max_steps, cfg.diffusion.max_steps, cfg.qv.steps) = (20, 20, 20);
-    (cfg.vae.eval_every, cfg.diffusion.eval_every, cfg.qv.eval_every) = (10, 10, 10);
+    let cfg = short_config();
     let first = tempfile::tempdir().unwrap();
     let shipped = run(&cfg, &data, first.path(), Stages::All, false).unwrap();
     let bundle = first.path().join("bundle");
@@ -273,6 +271,85 @@ fn a_run_seeded_from_a_bundle_trains_stage_3_in_the_bundles_units_and_refuses_mi
     assert!(e.contains("sha256"), "{e}");
 }
 
+#[test]
+fn awr_weights_and_the_td_advantage_match_hand_values() {
+    use diar::train::advantage::{awr_weights, td_advantage};
+    // exp(β·A) capped at 100 (in log space: β·A = 1e4 must not overflow), then scaled to mean 1.
+    let w = awr_weights(&[0.0, 0.1, -0.1, 1e3], 10.0, 100.0);
+    let raw = [1.0, 1f64.exp(), (-1f64).exp(), 100.0];
+    let mean = raw.iter().sum::<f64>() / 4.0;
+    for (got, want) in w.iter().zip(raw) {
+        assert!((*got as f64 - want / mean).abs() < 1e-6, "{w:?}");
+    }
+    // β = 0 weighs every pair alike.
+    assert_eq!(awr_weights(&[-3.0, 0.5, 7.0], 0.0, 100.0), vec![1.0; 3]);
+    // R + discount·(1 − done)·V(s') − V(s); a terminal segment does not bootstrap.
+    assert!((td_advantage(0.5, 0.0, 2.0, 1.0, 0.9) - 1.3).abs() < 1e-6);
+    assert!((td_advantage(0.5, 1.0, 2.0, 1.0, 0.9) + 0.5).abs() < 1e-6);
+}
+
+#[test]
+fn stage_2_from_a_bundle_weights_its_pairs_by_advantage_only_when_asked() {
+    use diar::train::from_bundle::seed_run;
+    let data = tiny_dataset();
+    let cfg = short_config();
+    let first = tempfile::tempdir().unwrap();
+    run(&cfg, &data, first.path(), Stages::All, false).unwrap();
+    let bundle = first.path().join("bundle");
+
+    let retrain = |out: &Path, edit: &dyn Fn(&mut TrainConfig)| {
+        let seed = seed_run(&bundle, out, Stages::Diffusion).unwrap();
+        let mut c = seed.config.clone();
+        edit(&mut c);
+        let opts = TrainOptions::new(out).dataset_name("tiny").stages(Stages::Diffusion).seeded(&seed);
+        diar::train::train(&c, &data, &opts, &mut Silent).unwrap();
+    };
+    // Off (the paper): stage 2 again from the bundle gives the run's own denoiser, bit for bit,
+    // and the bundle's Q and V come along, so the new bundle serves.
+    let plain = tempfile::tempdir().unwrap();
+    retrain(plain.path(), &|_| {});
+    for net in ["skill", "denoiser", "q", "value"] {
+        same_tensors(&bundle.join(format!("{net}.safetensors")), &plain.path().join(format!("bundle/{net}.safetensors")));
+    }
+    assert!(summary(plain.path())["diffusion"]["advantage_weights"].is_null());
+
+    // On, with either estimate: another denoiser, the same skill, Q and V, and the weights'
+    // statistics recorded.
+    for (estimate, name) in [(diar::train::config::AdvantageEstimate::Td, "td"), (diar::train::config::AdvantageEstimate::Q, "q")] {
+        let weighted = tempfile::tempdir().unwrap();
+        retrain(weighted.path(), &|c| {
+            c.diffusion.advantage_temperature = 3.0;
+            c.diffusion.advantage = estimate;
+        });
+        let a = &summary(weighted.path())["diffusion"]["advantage_weights"];
+        assert_eq!(a["estimate"], name);
+        let ess = a["effective_sample_fraction"].as_f64().unwrap();
+        assert!(ess > 0.0 && ess < 1.0, "{a}");
+        assert!(a["advantage_std"].as_f64().unwrap() > 0.0, "{a}");
+        for net in ["skill", "q", "value"] {
+            same_tensors(&bundle.join(format!("{net}.safetensors")), &weighted.path().join(format!("bundle/{net}.safetensors")));
+        }
+        let (d0, d1) = (load_tensors(&plain.path().join("bundle/denoiser.safetensors")), load_tensors(&weighted.path().join("bundle/denoiser.safetensors")));
+        assert!(d0.iter().any(|(k, t)| values(t) != values(&d1[k])), "{name}: the weights changed nothing");
+    }
+
+    // Without stage 3's networks the option is refused, naming what is missing.
+    let bare = tempfile::tempdir().unwrap();
+    run(&cfg, &data, bare.path(), Stages::Vae, false).unwrap();
+    let mut c = cfg.clone();
+    c.diffusion.advantage_temperature = 1.0;
+    let e = run(&c, &data, bare.path(), Stages::Diffusion, false).unwrap_err().to_string();
+    assert!(e.contains("q.safetensors") && e.contains("--from-bundle"), "{e}");
+}
+
+/// The tiny configuration at 20 steps per stage, evaluated every 10: a run to seed others from.
+fn short_config() -> TrainConfig {
+    let mut cfg = tiny_config();
+    (cfg.vae.max_steps, cfg.diffusion.max_steps, cfg.qv.steps) = (20, 20, 20);
+    (cfg.vae.eval_every, cfg.diffusion.eval_every, cfg.qv.eval_every) = (10, 10, 10);
+    cfg
+}
+
 /// `cfg` with the dimensions training fills in from `data`.
 fn with_dims(cfg: &TrainConfig, data: &Dataset) -> TrainConfig {
     let mut c = cfg.clone();
@@ -309,9 +386,7 @@ fn same_tensors(a: &Path, b: &Path) {
 #[test]
 fn every_stage_resumed_half_way_logs_the_same_losses_and_weights_as_a_straight_run() {
     let data = tiny_dataset();
-    let mut cfg = tiny_config();
-    (cfg.vae.max_steps, cfg.diffusion.max_steps, cfg.qv.steps) = (20, 20, 20);
-    (cfg.vae.eval_every, cfg.diffusion.eval_every, cfg.qv.eval_every) = (10, 10, 10);
+    let mut cfg = short_config();
     (cfg.vae.checkpoint_every, cfg.diffusion.checkpoint_every, cfg.qv.checkpoint_every) = (10, 10, 10);
     // PER's β anneals over `qv.steps`: hold it fixed so that a shorter first run is a prefix.
     cfg.qv.per_beta_end = cfg.qv.per_beta_start;
@@ -508,6 +583,11 @@ fn every_impossible_setting_is_refused_before_any_work_naming_its_field() {
     let mut c = good.clone();
     c.data.reward_shift = f64::NEG_INFINITY;
     assert!(c.validate().unwrap_err().to_string().contains("data.reward_shift"));
+    for (temperature, max_weight, field) in [(-1.0, 100.0, "diffusion.advantage_temperature"), (f64::NAN, 100.0, "diffusion.advantage_temperature"), (1.0, 0.5, "diffusion.advantage_max_weight")] {
+        let mut c = good.clone();
+        (c.diffusion.advantage_temperature, c.diffusion.advantage_max_weight) = (temperature, max_weight);
+        assert!(c.validate().unwrap_err().to_string().contains(field), "{temperature} {max_weight}");
+    }
     // A valid horizon longer than the dataset leaves no segment to train on.
     let mut c = good.clone();
     c.data.horizon = data.len() + 1;

@@ -159,6 +159,28 @@ pub struct DiffusionStage {
     pub eval_every: u64,
     /// Checkpoint every this many steps.
     pub checkpoint_every: u64,
+    /// Advantage weighting of the prior (an option, not the paper's; 0 = off, the paper's
+    /// unweighted stage 2): each encoded pair's loss is weighted by min(exp(β·A), max) / mean,
+    /// with A its advantage under stage 3's Q and V (which must be in `OUT/weights`, e.g. from
+    /// `--from-bundle`), so the prior proposes the data's better skills more often (AWR's policy
+    /// extraction, in latent space). β in 1/return units.
+    pub advantage_temperature: f64,
+    /// Which advantage weights the pairs (with `advantage_temperature > 0`).
+    pub advantage: AdvantageEstimate,
+    /// Cap on one pair's weight before the weights are scaled to mean 1.
+    pub advantage_max_weight: f64,
+}
+
+/// The advantage estimate of an encoded pair (s_t, z_t) for stage 2's optional weighting.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum AdvantageEstimate {
+    /// The segment's own outcome: R + γ_seg·(1 − done)·V(s_{t+H}) − V(s_t) (stage 3's target
+    /// minus V; γ_seg as `qv.discount` sets it).
+    #[default]
+    Td,
+    /// Stage 3's estimate: min(Q1, Q2)(s_t, z_t) − V(s_t).
+    Q,
 }
 
 impl Default for DiffusionStage {
@@ -173,6 +195,9 @@ impl Default for DiffusionStage {
             encode_stride: 1,
             eval_every: 1000,
             checkpoint_every: 5000,
+            advantage_temperature: 0.0,
+            advantage: AdvantageEstimate::Td,
+            advantage_max_weight: 100.0,
         }
     }
 }
@@ -342,6 +367,15 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
+    /// The discount of one H-step segment's bootstrap, as `qv.discount` sets it: γ (per segment)
+    /// or γ^H (per step).
+    pub fn segment_discount(&self) -> f64 {
+        match self.qv.discount {
+            SegmentDiscount::PerSegment => self.qv.gamma,
+            SegmentDiscount::PerStep => self.qv.gamma.powi(self.data.horizon as i32),
+        }
+    }
+
     /// Applies `path=value` overrides (`qv.steps=500`, `vae.adam.lr=1e-4`, `data.split="cut_at_timeouts"`);
     /// the value is parsed as JSON, falling back to a string.
     pub fn apply_override(&mut self, spec: &str) -> crate::Result<()> {

@@ -4,7 +4,9 @@
 //! LDCQ), giving pairs (s_t, z_t). The denoiser is trained to predict z_0 from
 //! z_j = √ᾱ_j z_0 + √(1−ᾱ_j) ε with loss min(SNR(j), γ)·‖z_0 − ẑ_0‖², j ~ U{1..T}; with
 //! probability `drop_prob` a row's state is replaced by the learned null embedding
-//! (classifier-free guidance). The stage is named `diffusion` (CLI, run directory, summary).
+//! (classifier-free guidance). With `diffusion.advantage_temperature > 0` (an option, off by
+//! default) each pair's loss is also weighted by its advantage ([`super::advantage`]). The stage
+//! is named `diffusion` (CLI, run directory, summary).
 
 use std::collections::HashMap;
 
@@ -14,6 +16,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use super::adam::Adam;
+use super::advantage;
 use super::batch::take_rows as rows;
 use super::checkpoint::CheckpointParts;
 use super::encode::{Encoded, SegmentEncoder};
@@ -39,6 +42,8 @@ struct DenoiserTraining<'a> {
     adam: Adam,
     schedule: Schedule,
     cadence: Cadence,
+    /// Per-pair advantage weights (mean 1), when the option is on.
+    advantage: Option<Vec<f32>>,
 }
 
 impl DenoiserTraining<'_> {
@@ -54,7 +59,8 @@ impl DenoiserTraining<'_> {
         let steps = Tensor::from_vec(js.iter().map(|&j| j as f32).collect::<Vec<_>>(), b, dev)?;
         let keep: Vec<f32> = (0..b).map(|_| if rng.random::<f64>() < drop { 0.0 } else { 1.0 }).collect();
         let keep = Tensor::from_vec(keep, (b, 1), dev)?;
-        let w: Vec<f32> = js.iter().map(|&j| schedule.min_snr_weight(j, c.min_snr_gamma) as f32).collect();
+        let pair = |k: usize| self.advantage.as_ref().map_or(1.0, |a| a[ids[k]]);
+        let w: Vec<f32> = js.iter().enumerate().map(|(k, &j)| schedule.min_snr_weight(j, c.min_snr_gamma) as f32 * pair(k)).collect();
         Ok(weighted_x0_loss(&self.den.forward(&zj, &steps, &s, Some(&keep))?, &z0, &Tensor::from_vec(w, b, dev)?)?)
     }
 }
@@ -89,9 +95,13 @@ impl Stage for DenoiserTraining<'_> {
     }
 }
 
-/// Trains stage 2 from the stage-1 skill weights; returns the best denoiser weights
-/// (`weights["denoiser"]`).
-pub fn train(ctx: &mut StageContext<'_>, skill_weights: &HashMap<String, Tensor>) -> Result<StageOutcome> {
+/// Trains stage 2 from the stage-1 skill weights (and, for the advantage weighting, stage 3's
+/// `q` and `value` weights); returns the best denoiser weights (`weights["denoiser"]`).
+pub fn train(
+    ctx: &mut StageContext<'_>,
+    skill_weights: &HashMap<String, Tensor>,
+    critic: Option<(&HashMap<String, Tensor>, &HashMap<String, Tensor>)>,
+) -> Result<StageOutcome> {
     let (cfg, dev) = (ctx.cfg, ctx.device);
     let c = &cfg.diffusion;
     let m = &cfg.models;
@@ -108,6 +118,14 @@ pub fn train(ctx: &mut StageContext<'_>, skill_weights: &HashMap<String, Tensor>
         ));
     }
 
+    let advantage = match critic {
+        Some(critic) if c.advantage_temperature > 0.0 => Some(advantage::weights(cfg, ctx.seg, ctx.stats, &enc, critic, dev)?),
+        _ => None,
+    };
+    if let Some(a) = &advantage {
+        ctx.progress.message(&format!("advantage weights: {}", a.summary));
+    }
+
     let vm = VarMap::new();
     let den = Denoiser::new(&m.denoiser, VarBuilder::from_varmap(&vm, DType::F32, dev))?;
     reseed_varmap(&vm, |vb| Denoiser::new(&m.denoiser, vb), cfg.seed ^ 0xd1)?;
@@ -117,7 +135,9 @@ pub fn train(ctx: &mut StageContext<'_>, skill_weights: &HashMap<String, Tensor>
     let total = Cadence::epoch_steps(split.train.len(), c.batch, c.epochs, c.max_steps);
     let cadence = Cadence { total, eval_every: c.eval_every, checkpoint_every: c.checkpoint_every };
     let val_batches = split.val.chunks(c.batch).take(8).map(|ch| ch.to_vec()).collect();
-    let mut stage = DenoiserTraining { cfg, enc, split, val_batches, device: dev.clone(), den, vm, adam, schedule, cadence };
+    let advantage_summary = advantage.as_ref().map(|a| a.summary.clone());
+    let advantage = advantage.map(|a| a.weights);
+    let mut stage = DenoiserTraining { cfg, enc, split, val_batches, device: dev.clone(), den, vm, adam, schedule, cadence, advantage };
     let run = run_stage(ctx, &mut stage)?;
 
     // Sanity check: latents sampled for validation states against their encoder latents.
@@ -127,6 +147,7 @@ pub fn train(ctx: &mut StageContext<'_>, skill_weights: &HashMap<String, Tensor>
         "segments_encoded": n,
         "encode_seconds": encode_seconds,
         "sample_check": check,
+        "advantage_weights": advantage_summary,
     });
     Ok(run.outcome("best_val_loss", summary, dev))
 }

@@ -1,5 +1,6 @@
 //! Seeding a run from a finished bundle, so a later stage can be retrained on a shipped skill
-//! model (and denoiser) without their run directory: `diar train qv --from-bundle DIR`.
+//! model (and denoiser, or Q and V) without their run directory: `diar train {qv|diffusion}
+//! --from-bundle DIR`.
 //!
 //! The bundle is loaded and verified first (hashes, shapes, finiteness). Its networks of the
 //! earlier stages are written to `OUT/weights/`, its training configuration becomes the run's
@@ -31,10 +32,12 @@ pub struct BundleSeed {
     pub record: serde_json::Value,
 }
 
-/// The networks a stage needs from the earlier stages.
+/// The networks a stage needs from the bundle: the earlier stages', and for stage 2 also stage 3's
+/// Q and V (its optional advantage weights use them, and the run's bundle stays servable with the
+/// bundle's own Q and V until stage 3 is retrained).
 fn seeded_networks(stages: Stages) -> Result<&'static [&'static str]> {
     match stages {
-        Stages::Diffusion => Ok(&["skill"]),
+        Stages::Diffusion => Ok(&["skill", "q", "value"]),
         Stages::Qv => Ok(&["skill", "denoiser"]),
         Stages::Vae | Stages::All => {
             Err(Error::invalid("from_bundle", "only stage diffusion or qv can start from a bundle (stage 1 has no earlier stage)"))
@@ -63,7 +66,13 @@ pub fn seed_run(bundle: &Path, out: &Path, stages: Stages) -> Result<BundleSeed>
     let run = RunDir::create(out)?;
     let mut hashes = serde_json::Map::new();
     for &name in names {
-        let entry = if name == "skill" { (&m.networks.skill.file, &m.networks.skill.sha256) } else { (&m.networks.denoiser.file, &m.networks.denoiser.sha256) };
+        let n = &m.networks;
+        let entry = match name {
+            "skill" => (&n.skill.file, &n.skill.sha256),
+            "denoiser" => (&n.denoiser.file, &n.denoiser.sha256),
+            "q" => (&n.q.file, &n.q.sha256),
+            _ => (&n.value.file, &n.value.sha256),
+        };
         let tensors = load_tensors(&bundle.join(entry.0), &Device::Cpu)?;
         let dest = run.weights(name);
         if !dest.exists() {

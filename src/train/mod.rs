@@ -15,11 +15,12 @@
 //!
 //! Shared pieces: [`config`] (every hyper-parameter, presets, checks), [`split`] (training and
 //! validation segments), [`random`] (seeded draws), [`batch`] (batch tensors), [`encode`]
-//! (segments → latents), [`losses`], [`adam`], [`ema`] (weight averages), [`per`],
+//! (segments → latents), [`advantage`] (stage 2's optional weights), [`losses`], [`adam`], [`ema`] (weight averages), [`per`],
 //! [`checkpoint`] (tensor files and resumable state), [`progress`] (events), `export` (the
 //! bundle), `plot` (loss curves); [`from_bundle`] seeds a run's earlier stages from a bundle.
 
 pub mod adam;
+pub mod advantage;
 pub mod baseline;
 pub mod batch;
 pub mod checkpoint;

@@ -170,7 +170,7 @@ pub fn train(cfg: &TrainConfig, data: &Dataset, opts: &TrainOptions, progress: &
     let load = |name: &str| -> Result<HashMap<String, Tensor>> {
         let p = run.weights(name);
         if !p.exists() {
-            return Err(Error::Artifact { path: p, reason: "missing: train the earlier stage first".into() });
+            return Err(Error::Artifact { path: p, reason: "missing: train the stage that writes it first, or seed the run from a bundle (--from-bundle)".into() });
         }
         load_tensors(&p, &opts.device)
     };
@@ -191,7 +191,8 @@ pub fn train(cfg: &TrainConfig, data: &Dataset, opts: &TrainOptions, progress: &
         manifest = Some(finish(o, "vae", &mut summary, ctx.progress)?);
     }
     if matches!(opts.stages, Stages::Diffusion | Stages::All) {
-        let o = denoiser::train(&mut ctx, &load("skill")?)?;
+        let critic = if cfg.diffusion.advantage_temperature > 0.0 { Some((load("q")?, load("value")?)) } else { None };
+        let o = denoiser::train(&mut ctx, &load("skill")?, critic.as_ref().map(|(q, v)| (q, v)))?;
         manifest = Some(finish(o, "diffusion", &mut summary, ctx.progress)?);
     }
     if matches!(opts.stages, Stages::Qv | Stages::All) {

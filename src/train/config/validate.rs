@@ -134,6 +134,8 @@ impl TrainConfig {
         fraction("diffusion.drop_prob", g.drop_prob)?;
         positive("diffusion.min_snr_gamma", g.min_snr_gamma)?;
         at_least_one("diffusion.encode_stride", g.encode_stride as u64)?;
+        non_negative("diffusion.advantage_temperature", g.advantage_temperature)?;
+        within("diffusion.advantage_max_weight", g.advantage_max_weight, (1.0, true), (f64::INFINITY, false))?;
 
         let q = &self.qv;
         stage_loop("qv", q.batch, &q.adam, q.eval_every, q.checkpoint_every)?;

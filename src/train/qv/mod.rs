@@ -43,7 +43,7 @@ pub use self::latents::TABLE_PART;
 use super::adam::Adam;
 use super::batch::take_rows as take;
 use super::checkpoint::{CheckpointParts, SavedCheckpoint, tensor};
-use super::config::{QTarget, QvSelect, QvStage, SegmentDiscount};
+use super::config::{QTarget, QvSelect, QvStage};
 use super::ema::polyak;
 use super::encode::SegmentEncoder;
 use super::losses::expectile;
@@ -250,10 +250,7 @@ pub fn train(ctx: &mut StageContext<'_>, skill_weights: &HashMap<String, Tensor>
     let adam_v = Adam::new(&v_vm, c.adam.clone())?;
     let target = varmap_tensors(&q_vm);
     let per = PrioritizedReplay::new(buf.len, c.per_alpha, 100.0);
-    let discount = match c.discount {
-        SegmentDiscount::PerSegment => c.gamma,
-        SegmentDiscount::PerStep => c.gamma.powi(cfg.data.horizon as i32),
-    };
+    let discount = cfg.segment_discount();
     let (buffer_len, held_out, pool_len, pool_seconds) = (buf.len, val.len, pool.len, pool.seconds);
     let mut stage = QvTraining {
         cfg,
