@@ -119,3 +119,35 @@ def test_the_value_resolution_of_a_path_value_and_of_one_that_also_sees_the_post
             assert with_posture["value_spread_in_bin"] > band["value_spread_in_bin"]
             checked += 1
     assert checked >= 1
+
+
+def test_awr_bands_against_hand_values():
+    """Two bands of two windows: at beta 0 every window weighs 1; at beta ln 3 the advantages
+    (0, 1 | 0, 1) give raw weights 1 and 3, so each band keeps half the weight, its effective
+    sample fraction is 16 / (2 * 10) = 0.8 and its weighted progress leans to the window with A = 1."""
+    a = np.array([0.0, 1.0, 0.0, 1.0])
+    progress = np.array([0.0, 1.0, 2.0, 4.0])
+    d0 = np.array([1.0, 2.0, 5.0, 6.0])  # the first two in 0-4 m, the others in 4-12 m
+    flat, tilted = qmod.awr_bands(a, progress, d0, [0.0, np.log(3.0)])
+    assert flat["effective_sample_fraction"] == pytest.approx(1.0)
+    assert flat["bands"]["0-4m"]["weight_share"] == pytest.approx(0.5)
+    assert flat["bands"]["0-4m"]["weighted_progress_m"] == pytest.approx(0.5)
+    assert tilted["bands"]["0-4m"]["weight_share"] == pytest.approx(0.5)
+    assert tilted["bands"]["0-4m"]["effective_sample_fraction"] == pytest.approx(0.8)
+    assert tilted["bands"]["0-4m"]["weighted_progress_m"] == pytest.approx(0.75)
+    assert tilted["bands"]["4-12m"]["weighted_progress_m"] == pytest.approx(3.5)
+    assert tilted["bands"]["12-18m"] == {"windows": 0}
+    # A weight above the cap is cut to it before the scaling: exp(10 * 1) -> 100.
+    capped = qmod.awr_bands(np.array([0.0, 1.0]), np.array([0.0, 1.0]), np.array([1.0, 1.0]), [10.0])[0]
+    assert capped["bands"]["0-4m"]["weighted_progress_m"] == pytest.approx(100 / 101)
+
+
+def test_cli_q_latent_reports_the_awr_weights(dataset, capsys):
+    import json
+
+    assert main(["q-latent", "--bundle", str(FIXTURE), "--dataset", str(dataset), "--segments", "12",
+                 "--awr-beta", "0", "--awr-beta", "3"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert [x["beta"] for x in r["awr"]] == [0.0, 3.0]
+    shares = [band.get("weight_share", 0.0) for band in r["awr"][1]["bands"].values()]
+    assert sum(shares) == pytest.approx(1.0)

@@ -10,7 +10,7 @@
         [--states 32] [--samples 100] [--sampler ddpm:5]
     python -m diar_sim.checks rank --server HOST:PORT --model NAME --bundle DIR --dataset ANTMAZE.hdf5 \
         [--states 48] [--samples 32] [--min-goal-distance 4]
-    python -m diar_sim.checks q-latent --bundle DIR --dataset ANTMAZE.hdf5 [--segments 2000]
+    python -m diar_sim.checks q-latent --bundle DIR --dataset ANTMAZE.hdf5 [--segments 2000] [--awr-beta 3 ...]
     python -m diar_sim.checks demo-replay --bundle DIR --dataset KITCHEN.hdf5 [--demos 10]
     python -m diar_sim.checks revaluation --server HOST:PORT --model NAME --env kitchen-mixed [--episodes 20]
     python -m diar_sim.checks margin --bundle DIR --dataset FILE.hdf5 [--windows 4000] [--alpha 0.1]

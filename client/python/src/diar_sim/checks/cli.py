@@ -79,6 +79,8 @@ def main(argv=None) -> int:
     ql.add_argument("--segments", type=int, default=2000)
     ql.add_argument("--seed", type=int, default=0)
     ql.add_argument("--discount", type=float, default=0.995, help="Q/V's per-step discount: qv.gamma (default 0.995), or qv.gamma ** (1 / H) for qv.discount = per_segment")
+    ql.add_argument("--awr-beta", type=float, action="append", default=[],
+                    help="also report stage 2's advantage weights at this temperature (repeatable)")
     dr = sub.add_parser("demo-replay")
     dr.add_argument("--bundle", required=True)
     dr.add_argument("--dataset", required=True, help="a kitchen HDF5 file (its targets pick the eval env's tasks)")
@@ -109,7 +111,7 @@ def main(argv=None) -> int:
     elif a.cmd == "demo-replay":
         res = demo_replay_kitchen(a.bundle, a.dataset, a.demos, a.seed)
     elif a.cmd == "q-latent":
-        res = q_latent_antmaze(a.bundle, a.dataset, a.segments, a.seed, a.discount)
+        res = q_latent_antmaze(a.bundle, a.dataset, a.segments, a.seed, a.discount, a.awr_beta)
     elif a.cmd == "rank":
         res = rank_check_antmaze(a.server, a.model, a.bundle, a.dataset, a.states, a.samples, a.seed,
                                  a.min_goal_distance, a.max_goal_distance, a.from_reset,

@@ -28,6 +28,13 @@ random H-step windows of the dataset (within one episode each), with the window'
   (:func:`.value_map_antmaze.standing_states`, a probe off the data's states, so only its
   ranking is reported): what a V of the position alone would say.
 
+With ``awr_betas``, the report also says what stage 2's optional advantage weights
+(``diffusion.advantage_temperature = beta``, ``diffusion.advantage = "q"``) would do to these
+windows: the weights ``min(exp(beta * A), 100)`` scaled to mean 1, and per band the share of the
+total weight it gets (against its share of the windows), Kish's effective sample fraction within
+it, and the weighted mean progress (against the unweighted): whether the weights pick better
+skills within a band, or only move the training weight between bands.
+
 A Q whose advantage has no rank correlation with progress and whose own-vs-other gap is ~0
 ignores z: ranking candidates by it is ranking by noise. Rank correlations use average ranks for ties (windows that hover at the
 goal all make 0 m of progress on the path grid).
@@ -77,10 +84,44 @@ def _value_resolution(d, v, bins, lo: float, hi: float) -> dict:
             "value_spread_in_metres": spread / per_metre if spread is not None and per_metre > 0 else None}
 
 
+#: Cap on one window's AWR weight before the weights are scaled to mean 1 (``diffusion.advantage_max_weight``'s default).
+AWR_MAX_WEIGHT = 100.0
+
+
+def awr_bands(advantage, progress, d0, betas) -> list:
+    """Per beta and band of start distance ``d0``: weight share, effective sample fraction and
+    weighted progress of the AWR weights ``min(exp(beta * A), AWR_MAX_WEIGHT)`` (mean 1) over the
+    windows with a finite progress."""
+    ok = np.isfinite(progress)
+    a, p, d = np.asarray(advantage, float)[ok], np.asarray(progress, float)[ok], np.asarray(d0, float)[ok]
+    out = []
+    for beta in betas:
+        w = np.exp(np.minimum(beta * a, np.log(AWR_MAX_WEIGHT)))
+        w = w / w.mean()
+        bands = {}
+        for lo, hi in BANDS:
+            m = _in_band(d, lo, hi)
+            if not m.any():
+                bands[_band_name(lo, hi)] = {"windows": 0}
+                continue
+            wm = w[m]
+            bands[_band_name(lo, hi)] = {
+                "windows": int(m.sum()),
+                "window_share": float(m.mean()),
+                "weight_share": float(wm.sum() / w.sum()),
+                "effective_sample_fraction": float(wm.sum() ** 2 / (wm ** 2).sum() / m.sum()),
+                "progress_m": float(p[m].mean()),
+                "weighted_progress_m": float((wm * p[m]).sum() / wm.sum()),
+            }
+        out.append({"beta": float(beta), "effective_sample_fraction": float(len(w) / (w ** 2).sum()), "bands": bands})
+    return out
+
+
 def q_latent_antmaze(bundle_dir: str, dataset: str, segments: int = 2000, seed: int = 0,
-                     discount: float = 0.995) -> dict:
+                     discount: float = 0.995, awr_betas=()) -> dict:
     """See the module doc. ``dataset``: an AntMaze HDF5 file (its ``env_id`` picks the maze);
-    ``discount``: Q/V's per-step discount (``qv.gamma``)."""
+    ``discount``: Q/V's per-step discount (``qv.gamma``); ``awr_betas``: temperatures of stage 2's
+    advantage weights to report on (none by default)."""
     from ..antmaze.env import AntMazeEnv
     from .value_map_antmaze import antmaze_map, goal_region, standing_states
 
@@ -125,7 +166,7 @@ def q_latent_antmaze(bundle_dir: str, dataset: str, segments: int = 2000, seed: 
             })
             row.update(_value_resolution(d_rows, v_rows, bins, lo, hi))
         bands[_band_name(lo, hi)] = row
-    return {
+    report = {
         "maze": maze,
         "model": b.manifest["name"],
         "segments": int(ok.sum()),
@@ -135,3 +176,6 @@ def q_latent_antmaze(bundle_dir: str, dataset: str, segments: int = 2000, seed: 
         "q_own_minus_other_abs": float(np.abs(gap[ok]).mean()),
         "bands": bands,
     }
+    if len(awr_betas):
+        report["awr"] = awr_bands(advantage, progress, d0, awr_betas)
+    return report
