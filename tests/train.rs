@@ -340,6 +340,11 @@ fn stage_2_from_a_bundle_weights_its_pairs_by_advantage_only_when_asked() {
     c.diffusion.advantage_temperature = 1.0;
     let e = run(&c, &data, bare.path(), Stages::Diffusion, false).unwrap_err().to_string();
     assert!(e.contains("q.safetensors") && e.contains("--from-bundle"), "{e}");
+    // ... and in a run of every stage, before stage 1 trains.
+    let fresh = tempfile::tempdir().unwrap();
+    let e = run(&c, &data, fresh.path(), Stages::All, false).unwrap_err().to_string();
+    assert!(e.contains("q.safetensors"), "{e}");
+    assert!(!fresh.path().join("weights/skill.safetensors").exists());
 }
 
 /// The tiny configuration at 20 steps per stage, evaluated every 10: a run to seed others from.

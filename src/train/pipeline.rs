@@ -144,6 +144,13 @@ pub fn train(cfg: &TrainConfig, data: &Dataset, opts: &TrainOptions, progress: &
     // The bundle written after each stage must pass the manifest's checks (name, sizes).
     export::manifest(&cfg, &stats, data, &opts.dataset_name).validate_structure(&out.join("bundle").join(MANIFEST_FILE))?;
     let run = RunDir::create(out)?;
+    // Stage 2's advantage weights read stage 3's networks: refuse before stage 1 spends its time.
+    if matches!(opts.stages, Stages::Diffusion | Stages::All) && cfg.diffusion.advantage_temperature > 0.0 {
+        if let Some(p) = ["q", "value"].map(|n| run.weights(n)).into_iter().find(|p| !p.exists()) {
+            let reason = "missing: diffusion.advantage_temperature > 0 weights stage 2 by stage 3's Q and V; seed the run from a bundle (diar train diffusion --from-bundle)";
+            return Err(Error::Artifact { path: p, reason: reason.into() });
+        }
+    }
     write_json(&out.join("train_config.json"), &cfg)?;
 
     let summary_path = out.join("summary.json");
