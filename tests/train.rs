@@ -272,8 +272,8 @@ fn a_run_seeded_from_a_bundle_trains_stage_3_in_the_bundles_units_and_refuses_mi
 }
 
 #[test]
-fn awr_weights_and_the_td_advantage_match_hand_values() {
-    use diar::train::advantage::{awr_weights, td_advantage};
+fn awr_weights_match_hand_values() {
+    use diar::train::advantage::awr_weights;
     // exp(β·A) capped at 100 (in log space: β·A = 1e4 must not overflow), then scaled to mean 1.
     let w = awr_weights(&[0.0, 0.1, -0.1, 1e3], 10.0, 100.0);
     let raw = [1.0, 1f64.exp(), (-1f64).exp(), 100.0];
@@ -283,9 +283,6 @@ fn awr_weights_and_the_td_advantage_match_hand_values() {
     }
     // β = 0 weighs every pair alike.
     assert_eq!(awr_weights(&[-3.0, 0.5, 7.0], 0.0, 100.0), vec![1.0; 3]);
-    // R + discount·(1 − done)·V(s') − V(s); a terminal segment does not bootstrap.
-    assert!((td_advantage(0.5, 0.0, 2.0, 1.0, 0.9) - 1.3).abs() < 1e-6);
-    assert!((td_advantage(0.5, 1.0, 2.0, 1.0, 0.9) + 0.5).abs() < 1e-6);
 }
 
 #[test]

@@ -13,9 +13,9 @@ use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::VarBuilder;
 
 use super::TrainConfig;
-use super::batch::take_rows;
 use super::config::AdvantageEstimate;
 use super::encode::Encoded;
+use super::qv::buffer::Buffer;
 use crate::data::{SegmentIndex, Statistics};
 use crate::error::Result;
 use crate::models::{TwinQ, ValueNet};
@@ -38,11 +38,6 @@ pub fn awr_weights(adv: &[f32], beta: f64, max_weight: f64) -> Vec<f32> {
     raw.iter().map(|w| (w / mean) as f32).collect()
 }
 
-/// The one-step advantage of a segment under V: R + discount·(1 − done)·V(s_{t+H}) − V(s_t).
-pub fn td_advantage(ret: f32, done: f32, v_next: f32, v_now: f32, discount: f64) -> f32 {
-    ret + (discount as f32) * (1.0 - done) * v_next - v_now
-}
-
 /// Weights for the pairs `enc` (from segments `enc.ids` of `seg`), with stage 3's `q` and
 /// `value` weights.
 pub fn weights(
@@ -57,30 +52,18 @@ pub fn weights(
     let m = &cfg.models;
     let q = TwinQ::new(&m.q, VarBuilder::from_tensors(critic.0.clone(), DType::F32, device))?;
     let v = ValueNet::new(&m.value, VarBuilder::from_tensors(critic.1.clone(), DType::F32, device))?;
-    let (obs, latent) = (m.denoiser.obs_dim, m.denoiser.latent_dim);
     let discount = cfg.segment_discount();
-    let mut adv = Vec::with_capacity(enc.ids.len());
-    let rows: Vec<usize> = (0..enc.ids.len()).collect();
+    // Stage 3's replay rows of these pairs: `td` is its Bellman target (bootstrapping from V) minus V.
+    let buf = Buffer::from_encoded(enc.clone(), m.denoiser.latent_dim, seg, stats)?;
+    let mut adv = Vec::with_capacity(buf.len);
+    let rows: Vec<usize> = (0..buf.len).collect();
     for chunk in rows.chunks(4096) {
-        let s = take_rows(&enc.states, obs, chunk, device)?;
-        let v_now = v.forward(&s)?.to_vec1::<f32>()?;
-        match c.advantage {
-            AdvantageEstimate::Q => {
-                let z = take_rows(&enc.latents, latent, chunk, device)?;
-                let qz = q.min_q(&s, &z)?.to_vec1::<f32>()?;
-                adv.extend(qz.iter().zip(&v_now).map(|(a, b)| a - b));
-            }
-            AdvantageEstimate::Td => {
-                let ids: Vec<usize> = chunk.iter().map(|&i| enc.ids[i]).collect();
-                let mut b = seg.gather(&ids)?;
-                stats.normalize_observations(&mut b.next_state);
-                let next = Tensor::from_vec(b.next_state, (ids.len(), obs), device)?;
-                let v_next = v.forward(&next)?.to_vec1::<f32>()?;
-                for k in 0..ids.len() {
-                    adv.push(td_advantage(b.returns[k], b.done[k], v_next[k], v_now[k], discount));
-                }
-            }
-        }
+        let (s, z) = buf.rows(chunk, device)?;
+        let value = match c.advantage {
+            AdvantageEstimate::Q => q.min_q(&s, &z)?,
+            AdvantageEstimate::Td => buf.target(&v, &q, chunk, discount, device)?,
+        };
+        adv.extend((value - v.forward(&s)?)?.to_vec1::<f32>()?);
     }
     let weights = awr_weights(&adv, c.advantage_temperature, c.advantage_max_weight);
     let n = adv.len().max(1) as f64;

@@ -10,6 +10,7 @@ use crate::error::Result;
 use crate::models::SkillModel;
 
 /// Encoded (state, latent) pairs.
+#[derive(Clone)]
 pub struct Encoded {
     /// Segment ids encoded.
     pub ids: Vec<usize>,

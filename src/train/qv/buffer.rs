@@ -7,7 +7,7 @@ use crate::data::{SegmentIndex, Statistics};
 use crate::error::{Error, Result};
 use crate::models::{TwinQ, ValueNet};
 use crate::train::batch::take_rows as take;
-use crate::train::encode::SegmentEncoder;
+use crate::train::encode::{Encoded, SegmentEncoder};
 use crate::train::progress::Progress;
 
 /// The offline replay buffer (s_t, z_t, R, s_{t+H}, done), in network (normalised) units.
@@ -30,19 +30,24 @@ impl Buffer {
     /// Encodes segments `ids` (posterior means) and gathers their returns, s_{t+H} and done flags.
     pub(crate) fn build(encoder: &SegmentEncoder<'_>, ids: &[usize], progress: &mut dyn Progress) -> Result<Self> {
         let enc = encoder.encode(ids, progress)?;
-        let (seg, stats, skill) = (encoder.seg, encoder.stats, encoder.skill.config());
+        Self::from_encoded(enc, encoder.skill.config().latent_dim, encoder.seg, encoder.stats)
+    }
+
+    /// The buffer of already encoded pairs `enc` (latents `latent` wide, from segments `enc.ids`
+    /// of `seg`): their returns, s_{t+H} (normalised with `stats`) and done flags gathered.
+    pub(crate) fn from_encoded(enc: Encoded, latent: usize, seg: &SegmentIndex<'_>, stats: &Statistics) -> Result<Self> {
         let mut buf = Buffer {
             s0: enc.states,
             z: enc.latents,
             returns: Vec::new(),
             next: Vec::new(),
             done: Vec::new(),
-            len: ids.len(),
-            obs: skill.obs_dim,
-            latent: skill.latent_dim,
+            len: enc.ids.len(),
+            obs: seg.dataset().obs_dim(),
+            latent,
             next_latents: None,
         };
-        for chunk in ids.chunks(4096) {
+        for chunk in enc.ids.chunks(4096) {
             let mut b = seg.gather(chunk)?;
             stats.normalize_observations(&mut b.next_state);
             buf.returns.extend(b.returns);
@@ -189,6 +194,18 @@ mod tests {
                 .fold(f32::NEG_INFINITY, f32::max);
             assert!((got[row] - best).abs() < 1e-5, "row {row}: {} vs {best}", got[row]);
         }
+    }
+
+    #[test]
+    fn the_bellman_target_bootstraps_only_where_a_segment_is_not_done() {
+        // R + discount·(1 − done)·V(s_{t+H}): done rows are their return alone.
+        let (q, v) = nets();
+        let mut buf = buffer(2, None);
+        (buf.returns, buf.done) = (vec![0.5, 0.5], vec![0.0, 1.0]);
+        let got = buf.target(&v, &q, &[0, 1], 0.9, &Device::Cpu).unwrap().to_vec1::<f32>().unwrap();
+        let v_next = v.forward(&take(&buf.next, 4, &[0], &Device::Cpu).unwrap()).unwrap().to_vec1::<f32>().unwrap()[0];
+        assert!((got[0] - (0.5 + 0.9 * v_next)).abs() < 1e-6, "{got:?}");
+        assert_eq!(got[1], 0.5);
     }
 
     #[test]
