@@ -345,6 +345,34 @@ fn stage_2_from_a_bundle_weights_its_pairs_by_advantage_only_when_asked() {
 }
 
 /// The tiny configuration at 20 steps per stage, evaluated every 10: a run to seed others from.
+#[test]
+fn stage_3_with_a_value_on_some_columns_trains_ships_and_serves_that_value() {
+    use candle_core::Module;
+    use diar::train::from_bundle::seed_run;
+    let data = tiny_dataset();
+    let first = tempfile::tempdir().unwrap();
+    run(&short_config(), &data, first.path(), Stages::All, false).unwrap();
+    let bundle = first.path().join("bundle");
+
+    let out = tempfile::tempdir().unwrap();
+    let seed = seed_run(&bundle, out.path(), Stages::Qv).unwrap();
+    let mut c = seed.config.clone();
+    c.apply_override("models.value.inputs=[0]").unwrap();
+    let opts = TrainOptions::new(out.path()).dataset_name("tiny").stages(Stages::Qv).seeded(&seed);
+    let m = diar::train::train(&c, &data, &opts, &mut Silent).unwrap();
+    assert_eq!(m.networks.value.config.inputs, vec![0]);
+    // The bundle loads (the manifest's V config matches its training config and weights), its V
+    // reads the position (column 0) only, and stage 3 learned another Q than with the paper's V.
+    let b = diar::bundle::Bundle::load(&out.path().join("bundle"), &Device::Cpu).unwrap();
+    let v = |rows: &[[f32; 2]]| b.value.forward(&Tensor::new(rows.concat(), &Device::Cpu).unwrap().reshape((rows.len(), 2)).unwrap()).unwrap().to_vec1::<f32>().unwrap();
+    assert_eq!(v(&[[0.3, -0.2], [1.0, 0.5]]), v(&[[0.3, 2.0], [1.0, -4.0]]));
+    assert_ne!(v(&[[0.3, -0.2]]), v(&[[0.8, -0.2]]));
+    assert_eq!(load_tensors(&out.path().join("bundle/value.safetensors"))["state_enc.fc0.weight"].dims()[1], 1);
+    let paper = load_tensors(&bundle.join("q.safetensors"));
+    let ours = load_tensors(&out.path().join("bundle/q.safetensors"));
+    assert!(paper.iter().any(|(k, t)| values(t) != values(&ours[k])), "the value's inputs changed nothing in Q");
+}
+
 fn short_config() -> TrainConfig {
     let mut cfg = tiny_config();
     (cfg.vae.max_steps, cfg.diffusion.max_steps, cfg.qv.steps) = (20, 20, 20);
@@ -554,6 +582,8 @@ fn every_impossible_setting_is_refused_before_any_work_naming_its_field() {
         ("models.aux_denoiser", "models.aux_denoiser.heads=3"),
         ("models.denoiser", "models.denoiser.widths=[]"),
         ("models.schedule", "models.schedule.steps=1"),
+        ("models.value.inputs", "models.value.inputs=[0,99]"),
+        ("models.value.inputs", "models.value.inputs=[1,1]"),
         ("qv.sampler", r#"qv.sampler={"kind":"ddim","steps":0,"eta":0.0,"extra_steps":0}"#),
     ];
     let cases = own_key.iter().map(|o| (o.split('=').next().unwrap(), *o)).chain(part);

@@ -84,3 +84,20 @@ def test_sinusoidal_embedding_closed_form():
     e = sinusoidal(np.array([0.0, 2.0]), 4)
     np.testing.assert_allclose(e[0], [0.0, 0.0, 1.0, 1.0])
     np.testing.assert_allclose(e[1], [np.sin(2.0), np.sin(2.0 / 100.0), np.cos(2.0), np.cos(2.0 / 100.0)])
+
+
+def test_a_value_on_some_columns_reads_only_them(ref):
+    """``models.value.inputs``: V's first layer sees only the named columns, in their order."""
+    full, part = Bundle(FIXTURE), Bundle(FIXTURE)
+    s = arr(ref["s"])
+    cols = [s.shape[-1] - 1, 0]
+    w = full.value_p["state_enc.fc0.weight"]
+    keep = np.zeros_like(w)
+    keep[:, cols] = w[:, cols]
+    full.value_p["state_enc.fc0.weight"] = keep  # the same V with every other column's weight zero
+    part.value_cfg = dict(part.value_cfg, inputs=cols)
+    part.value_p["state_enc.fc0.weight"] = w[:, cols]
+    close(part.value(s), full.value(s), "value on columns")
+    moved = s.copy()
+    moved[..., 1:-1] += 3.0
+    close(part.value(moved), part.value(s), "other columns")

@@ -116,6 +116,7 @@ impl TrainConfig {
         builds("models.aux_denoiser", |vb| AuxDenoiser::new(&m.aux_denoiser, vb))?;
         builds("models.denoiser", |vb| Denoiser::new(&m.denoiser, vb))?;
         builds("models.q", |vb| TwinQ::new(&m.q, vb))?;
+        m.value.check_inputs().map_err(|e| Error::invalid("models.value.inputs", e))?;
         builds("models.value", |vb| ValueNet::new(&m.value, vb))?;
         let latent_schedule = schedule("models.schedule", &m.schedule)?;
         schedule("models.aux_denoiser_steps", &ScheduleConfig { steps: m.aux_denoiser_steps, ..m.schedule.clone() })?;
@@ -178,6 +179,7 @@ impl TrainConfig {
         same_dim("baseline.models.q.latent_dim", m.q.latent_dim, "baseline.models.actor.act_dim", m.actor.act_dim)?;
         builds("baseline.models.actor", |vb| Actor::new(&m.actor, vb))?;
         builds("baseline.models.q", |vb| TwinQ::new(&m.q, vb))?;
+        m.value.check_inputs().map_err(|e| Error::invalid("baseline.models.value.inputs", e))?;
         builds("baseline.models.value", |vb| ValueNet::new(&m.value, vb))
     }
 }

@@ -185,6 +185,9 @@ class Bundle:
     def value(self, s):
         """V(s): (…, obs) → (…)."""
         c = self.value_cfg
-        h = mlp(self.value_p, "state_enc.", np.asarray(s), 2, c["activation"], True, False)
+        s = np.asarray(s)
+        if c.get("inputs"):  # V reads only these observation columns (models.value.inputs)
+            s = s[..., list(c["inputs"])]
+        h = mlp(self.value_p, "state_enc.", s, 2, c["activation"], True, False)
         out = mlp(self.value_p, "head.", h, len(c["hidden"]) + 1, c["activation"], True, True)
         return out[..., 0]

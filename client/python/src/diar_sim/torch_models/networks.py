@@ -206,8 +206,12 @@ class ValueNet(nn.Module):
     def __init__(self, c):
         super().__init__()
         act = c["activation"]
-        self.state_enc = embed_mlp([c["obs_dim"], c["state_embed"], c["state_embed"]], act, True)
+        self.inputs = list(c.get("inputs") or [])  # observation columns V reads (all when empty)
+        width = len(self.inputs) or c["obs_dim"]
+        self.state_enc = embed_mlp([width, c["state_embed"], c["state_embed"]], act, True)
         self.head = head_mlp([c["state_embed"], *c["hidden"], 1], act, True)
 
     def forward(self, s):
+        if self.inputs:
+            s = s[..., self.inputs]
         return self.head(self.state_enc(s)).squeeze(-1)
