@@ -95,3 +95,15 @@ def test_a_maze2d_bundle_on_antmaze_data_is_refused(dataset):
     parity = FIXTURE.parent / "tiny-parity"
     with pytest.raises(SystemExit, match="29"):
         skill_replay(str(parity), str(dataset), segments=2, seed=0)
+
+
+def test_the_noise_floor_replays_the_data_with_fresh_action_noise(dataset, report):
+    assert "noisy_actions_replayed_error" not in report  # off unless asked
+    r = skill_replay(str(FIXTURE), str(dataset), segments=SEGMENTS, seed=0, action_noise=0.2)
+    assert {k: r[k] for k in FIELDS} == {k: report[k] for k in FIELDS}  # the other rows are untouched
+    assert r["action_noise"] == 0.2
+    # Fresh noise moves the windows' ends away from the data's (the replay without it lands within
+    # 1e-4 m), by less than the windows' own displacement; more noise moves them further.
+    assert 1e-3 < r["noisy_actions_replayed_error"] < r["mean_displacement_in_data"]
+    more = skill_replay(str(FIXTURE), str(dataset), segments=SEGMENTS, seed=0, action_noise=1.0)
+    assert more["noisy_actions_replayed_error"] > r["noisy_actions_replayed_error"]

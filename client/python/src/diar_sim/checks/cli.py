@@ -30,6 +30,8 @@ def main(argv=None) -> int:
                    help="maze2d-* (PointMaze) or antmaze-* (D4RL's ant) HDF5 file, told apart by its env_id attribute")
     r.add_argument("--segments", type=int, default=200)
     r.add_argument("--seed", type=int, default=0, help="seeds the segments' draw and the env")
+    r.add_argument("--action-noise", type=float, default=0.0,
+                   help="AntMaze: also replay the data's actions plus fresh N(0, σ²) noise (the generator's is 0.2)")
     v = sub.add_parser("value-map")
     v.add_argument("--bundle", required=True)
     v.add_argument("--maze", default="umaze", choices=["umaze", "medium", "large", *ANTMAZE_MAZES],
@@ -122,7 +124,7 @@ def main(argv=None) -> int:
         res = sampler_check(a.server, a.model, a.bundle, a.dataset, a.sampler or ["ddim:10", "ddpm:5"],
                             a.segments, a.samples, a.seed)
     elif a.cmd == "skill-replay":
-        res = skill_replay(a.bundle, a.dataset, a.segments, a.seed)
+        res = skill_replay(a.bundle, a.dataset, a.segments, a.seed, a.action_noise)
     elif a.cmd == "loss-curves":
         res = loss_curves(a.run, a.out, a.diar_bin)
     else:

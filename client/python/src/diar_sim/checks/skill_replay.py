@@ -63,12 +63,14 @@ def _pointmaze_rollout(b: Bundle, maze: str, obs, seed: int):
     return rollout
 
 
-def skill_replay(bundle_dir: str, dataset: str, segments: int = 200, seed: int = 0) -> dict:
+def skill_replay(bundle_dir: str, dataset: str, segments: int = 200, seed: int = 0, action_noise: float = 0.0) -> dict:
     b = Bundle(bundle_dir)
     maze, obs, act, starts, s_seq, z, _ = encoded_segments(b, dataset, segments, seed)
     if is_antmaze_id(maze):
         from .skill_replay_antmaze import antmaze_skill_replay
 
-        return antmaze_skill_replay(b, maze, obs, act, starts, s_seq, z, seed)
+        return antmaze_skill_replay(b, maze, obs, act, starts, s_seq, z, seed, action_noise)
+    if action_noise > 0:
+        raise ValueError("--action-noise applies to AntMaze datasets only")
     finals = replay_finals(b, obs, act, starts, z, _pointmaze_rollout(b, maze, obs, seed))
     return replay_report(b, maze, obs, starts, s_seq, z, finals)

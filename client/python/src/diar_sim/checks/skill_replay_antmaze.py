@@ -34,8 +34,16 @@ def antmaze_rollout(b: Bundle, env, obs):
     return rollout
 
 
-def antmaze_skill_replay(b: Bundle, maze: str, obs, act, starts, s_seq, z, seed: int) -> dict:
-    """The skill-replay report of an AntMaze dataset of task ``maze`` (a D4RL id)."""
+def antmaze_skill_replay(b: Bundle, maze: str, obs, act, starts, s_seq, z, seed: int,
+                        action_noise: float = 0.0) -> dict:
+    """The skill-replay report of an AntMaze dataset of task ``maze`` (a D4RL id).
+
+    With ``action_noise`` = σ > 0 it also replays each window's own actions plus fresh
+    N(0, σ²) noise per step and dimension (then clipped, as every env step is), and reports the
+    final position's error from the data's: ``noisy_actions_replayed_error`` (mean, median). With σ
+    the generator's action noise (0.2) this is the error of a policy that knows the data's actions
+    up to their noise draw, i.e. the floor of ``policy_final_position_error`` that the noise alone
+    sets."""
     from ..antmaze.env import AntMazeEnv, torso_upright
     from ..antmaze.maps import MAPS
     from ..antmaze.tasks import get_task
@@ -45,8 +53,19 @@ def antmaze_skill_replay(b: Bundle, maze: str, obs, act, starts, s_seq, z, seed:
     finals = replay_finals(b, obs, act, starts, z, antmaze_rollout(b, env, obs))
     flipped = [float(np.mean([torso_upright(s[:15]) < 0 for s in f])) for f in finals]
     data_err = np.linalg.norm(finals[1][:, :2] - obs[starts + b.horizon, :2], axis=1)
+    noisy = {}
+    if action_noise > 0:
+        rng = np.random.default_rng([seed, 1])
+        rollout = antmaze_rollout(b, env, obs)
+        ends = np.array([rollout(t, actions=np.asarray(act[t : t + b.horizon], dtype=np.float64)
+                                 + rng.normal(0.0, action_noise, (b.horizon, act.shape[1])))
+                         for t in starts])
+        err = np.linalg.norm(ends[:, :2] - obs[starts + b.horizon, :2], axis=1)
+        noisy = {"action_noise": float(action_noise), "noisy_actions_replayed_error": float(err.mean()),
+                 "noisy_actions_replayed_error_median": float(np.median(err))}
     return {
         **replay_report(b, maze, obs, starts, s_seq, z, finals),
+        **noisy,
         "map": task.generation_map,
         "dataset_actions_replayed_error_median": float(np.median(data_err)),
         "policy_flipped_fraction": flipped[0],
