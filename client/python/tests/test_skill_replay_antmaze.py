@@ -107,3 +107,10 @@ def test_the_noise_floor_replays_the_data_with_fresh_action_noise(dataset, repor
     assert 1e-3 < r["noisy_actions_replayed_error"] < r["mean_displacement_in_data"]
     more = skill_replay(str(FIXTURE), str(dataset), segments=SEGMENTS, seed=0, action_noise=1.0)
     assert more["noisy_actions_replayed_error"] > r["noisy_actions_replayed_error"]
+    # The same for windows of H / 2, H and 2H steps; longer windows move further.
+    floor = r["noise_floor_by_horizon"]
+    assert sorted(floor, key=int) == ["10", "20", "40"]
+    for h in floor.values():
+        assert 0 < h["noise_scatter_m"] and 0 < h["displacement_m"]
+        assert h["scatter_per_displacement"] == pytest.approx(h["noise_scatter_m"] / h["displacement_m"])
+    assert floor["40"]["displacement_m"] > floor["10"]["displacement_m"]

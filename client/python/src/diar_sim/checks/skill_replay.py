@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..model_np import Bundle
-from .segments import encoded_segments
+from .segments import encoded_segments, read_dataset
 from ..antmaze.tasks import is_antmaze_id
 
 
@@ -69,7 +69,8 @@ def skill_replay(bundle_dir: str, dataset: str, segments: int = 200, seed: int =
     if is_antmaze_id(maze):
         from .skill_replay_antmaze import antmaze_skill_replay
 
-        return antmaze_skill_replay(b, maze, obs, act, starts, s_seq, z, seed, action_noise)
+        resets = read_dataset(dataset)[3] if action_noise > 0 else None
+        return antmaze_skill_replay(b, maze, obs, act, starts, s_seq, z, seed, action_noise, resets)
     if action_noise > 0:
         raise ValueError("--action-noise applies to AntMaze datasets only")
     finals = replay_finals(b, obs, act, starts, z, _pointmaze_rollout(b, maze, obs, seed))

@@ -34,8 +34,34 @@ def antmaze_rollout(b: Bundle, env, obs):
     return rollout
 
 
+def noise_floor_by_horizon(env, obs, act, resets, horizons, sigma: float, segments: int, seed: int) -> dict:
+    """Per window length h: ``segments`` random h-step windows of the data within one episode, each
+    replayed from its exact start state with its own actions plus fresh N(0, σ²) noise; the mean
+    movement of the data's windows (xy, m), the mean and median distance of the replay's end from
+    the data's end, and their ratio (how much of a window's movement its noise draw alone
+    scatters)."""
+    from .segments import window_starts
+
+    out = {}
+    for h in horizons:
+        rng = np.random.default_rng([seed, 2, h])
+        starts = window_starts(len(obs), h, segments, rng, resets)
+        err, moved = [], []
+        for t in starts:
+            s = np.asarray(obs[t], dtype=np.float64)
+            env.set_state(s[:15], s[15:])
+            for k in range(h):
+                s = env.step(np.asarray(act[t + k], dtype=np.float64) + rng.normal(0.0, sigma, act.shape[1]))[0]
+            err.append(np.linalg.norm(s[:2] - obs[t + h, :2]))
+            moved.append(np.linalg.norm(obs[t + h, :2] - obs[t, :2]))
+        out[str(h)] = {"displacement_m": float(np.mean(moved)), "noise_scatter_m": float(np.mean(err)),
+                       "noise_scatter_median_m": float(np.median(err)),
+                       "scatter_per_displacement": float(np.mean(err) / max(np.mean(moved), 1e-9))}
+    return out
+
+
 def antmaze_skill_replay(b: Bundle, maze: str, obs, act, starts, s_seq, z, seed: int,
-                        action_noise: float = 0.0) -> dict:
+                        action_noise: float = 0.0, resets=None) -> dict:
     """The skill-replay report of an AntMaze dataset of task ``maze`` (a D4RL id).
 
     With ``action_noise`` = σ > 0 it also replays each window's own actions plus fresh
@@ -43,7 +69,8 @@ def antmaze_skill_replay(b: Bundle, maze: str, obs, act, starts, s_seq, z, seed:
     final position's error from the data's: ``noisy_actions_replayed_error`` (mean, median). With σ
     the generator's action noise (0.2) this is the error of a policy that knows the data's actions
     up to their noise draw, i.e. the floor of ``policy_final_position_error`` that the noise alone
-    sets."""
+    sets. Given the data's ``resets`` too, ``noise_floor_by_horizon`` repeats that for windows of
+    H / 2, H and 2H steps (:func:`noise_floor_by_horizon`), for the choice of H."""
     from ..antmaze.env import AntMazeEnv, torso_upright
     from ..antmaze.maps import MAPS
     from ..antmaze.tasks import get_task
@@ -63,6 +90,9 @@ def antmaze_skill_replay(b: Bundle, maze: str, obs, act, starts, s_seq, z, seed:
         err = np.linalg.norm(ends[:, :2] - obs[starts + b.horizon, :2], axis=1)
         noisy = {"action_noise": float(action_noise), "noisy_actions_replayed_error": float(err.mean()),
                  "noisy_actions_replayed_error_median": float(np.median(err))}
+        if resets is not None:
+            hs = sorted({max(1, b.horizon // 2), b.horizon, 2 * b.horizon})
+            noisy["noise_floor_by_horizon"] = noise_floor_by_horizon(env, obs, act, resets, hs, action_noise, len(starts), seed)
     return {
         **replay_report(b, maze, obs, starts, s_seq, z, finals),
         **noisy,
