@@ -344,7 +344,6 @@ fn stage_2_from_a_bundle_weights_its_pairs_by_advantage_only_when_asked() {
     assert!(!fresh.path().join("weights/skill.safetensors").exists());
 }
 
-/// The tiny configuration at 20 steps per stage, evaluated every 10: a run to seed others from.
 #[test]
 fn stage_3_with_a_value_on_some_columns_trains_ships_and_serves_that_value() {
     use candle_core::Module;
@@ -373,6 +372,7 @@ fn stage_3_with_a_value_on_some_columns_trains_ships_and_serves_that_value() {
     assert!(paper.iter().any(|(k, t)| values(t) != values(&ours[k])), "the value's inputs changed nothing in Q");
 }
 
+/// The tiny configuration at 20 steps per stage, evaluated every 10: a run to seed others from.
 fn short_config() -> TrainConfig {
     let mut cfg = tiny_config();
     (cfg.vae.max_steps, cfg.diffusion.max_steps, cfg.qv.steps) = (20, 20, 20);

@@ -2,7 +2,7 @@
 //! MLP with LayerNorm + GELU outputs V(s). Optionally V reads only some of the observation's
 //! columns ([`ValueConfig::inputs`], a departure from the paper, off by default).
 
-use candle_core::{D, DType, Module, Result, Tensor};
+use candle_core::{D, Module, Result, Tensor};
 use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 
@@ -70,7 +70,7 @@ impl ValueNet {
             None
         } else {
             let idx: Vec<u32> = cfg.inputs.iter().map(|&c| c as u32).collect();
-            Some(Tensor::from_vec(idx, cfg.inputs.len(), vb.device())?.to_dtype(DType::U32)?)
+            Some(Tensor::from_vec(idx, cfg.inputs.len(), vb.device())?)
         };
         let state_enc = Mlp::new(
             &MlpConfig::embedding(&[cfg.input_dim(), cfg.state_embed, cfg.state_embed], cfg.activation, true),
@@ -98,7 +98,7 @@ impl Module for ValueNet {
 
 #[cfg(test)]
 mod tests {
-    use candle_core::Device;
+    use candle_core::{DType, Device};
     use candle_nn::VarMap;
 
     use super::*;

@@ -21,12 +21,13 @@ from .skill_replay import replay_finals, replay_report
 
 def antmaze_rollout(b: Bundle, env, obs):
     """``rollout(t, latent=None, actions=None)``: from ``obs[t]``, H steps of π(a | s, z) (mean)
-    closed-loop with ``latent``, or of the given actions; returns the final observation (29,)."""
+    closed-loop with ``latent``, or the given actions (as many steps as there are); returns the
+    final observation (29,)."""
 
     def rollout(t, latent=None, actions=None):
         s = np.asarray(obs[t], dtype=np.float64)
         env.set_state(s[:15], s[15:])
-        for k in range(b.horizon):
+        for k in range(b.horizon if actions is None else len(actions)):
             a = b.env_action(b.policy(b.normalize(s), latent)[0]) if actions is None else actions[k]
             s = env.step(np.asarray(a, dtype=np.float64))[0]
         return s
@@ -34,7 +35,7 @@ def antmaze_rollout(b: Bundle, env, obs):
     return rollout
 
 
-def noise_floor_by_horizon(env, obs, act, resets, horizons, sigma: float, segments: int, seed: int) -> dict:
+def noise_floor_by_horizon(rollout, obs, act, resets, horizons, sigma: float, segments: int, seed: int) -> dict:
     """Per window length h: ``segments`` random h-step windows of the data within one episode, each
     replayed from its exact start state with its own actions plus fresh N(0, σ²) noise; the mean
     movement of the data's windows (xy, m), the mean and median distance of the replay's end from
@@ -48,10 +49,7 @@ def noise_floor_by_horizon(env, obs, act, resets, horizons, sigma: float, segmen
         starts = window_starts(len(obs), h, segments, rng, resets)
         err, moved = [], []
         for t in starts:
-            s = np.asarray(obs[t], dtype=np.float64)
-            env.set_state(s[:15], s[15:])
-            for k in range(h):
-                s = env.step(np.asarray(act[t + k], dtype=np.float64) + rng.normal(0.0, sigma, act.shape[1]))[0]
+            s = rollout(t, actions=np.asarray(act[t : t + h], dtype=np.float64) + rng.normal(0.0, sigma, (h, act.shape[1])))
             err.append(np.linalg.norm(s[:2] - obs[t + h, :2]))
             moved.append(np.linalg.norm(obs[t + h, :2] - obs[t, :2]))
         out[str(h)] = {"displacement_m": float(np.mean(moved)), "noise_scatter_m": float(np.mean(err)),
@@ -92,7 +90,7 @@ def antmaze_skill_replay(b: Bundle, maze: str, obs, act, starts, s_seq, z, seed:
                  "noisy_actions_replayed_error_median": float(np.median(err))}
         if resets is not None:
             hs = sorted({max(1, b.horizon // 2), b.horizon, 2 * b.horizon})
-            noisy["noise_floor_by_horizon"] = noise_floor_by_horizon(env, obs, act, resets, hs, action_noise, len(starts), seed)
+            noisy["noise_floor_by_horizon"] = noise_floor_by_horizon(rollout, obs, act, resets, hs, action_noise, len(starts), seed)
     return {
         **replay_report(b, maze, obs, starts, s_seq, z, finals),
         **noisy,
