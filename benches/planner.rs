@@ -9,6 +9,9 @@
 //!   measured in the same run by `scripts/torch_replan.py` (skipped, with a note, when the Python
 //!   given by `DIAR_BENCH_PYTHON`, default `python3`, has no torch).
 //!
+//! - the same re-plans with Q-ascent (10 gradient steps on min(Q1, Q2) per candidate), its
+//!   gradient on the fused path and by candle's autograd.
+//!
 //! Then the goals of issue #19 item 1 against those numbers.
 //!
 //! `cargo bench --bench planner [-- --quick] [-- --threads 1,2] [-- --bundle DIR] [-- --fused-only]`
@@ -18,7 +21,7 @@ use std::time::{Duration, Instant};
 
 use candle_core::Device;
 use diar::Bundle;
-use diar::planner::{EpisodeOptions, Mode, Planner};
+use diar::planner::{EpisodeOptions, Mode, Planner, QAscent};
 
 fn arg(name: &str) -> Option<String> {
     let args: Vec<String> = std::env::args().collect();
@@ -166,6 +169,14 @@ fn main() {
                 if k == 1 {
                     goals.push((t, f.p50, torch_best, floor_best));
                 }
+                // Q-ascent (`planner.q_ascent`, 10 steps): the same re-plan with each candidate
+                // climbed on min(Q1, Q2); the gradient on the fused path and by candle's autograd.
+                let mut qa = o.clone();
+                qa.q_ascent = QAscent { steps: 10, step_size: 0.4 };
+                let fa = time(reps.min(20), || drop(fused.plan(&refs, &qa, &seeds).unwrap()));
+                row(t, &label("Q-ascent 10 steps, fused"), fa, None, Some(f.p50));
+                let ca = time(reps.min(5), || drop(candle.plan(&refs, &qa, &seeds).unwrap()));
+                row(t, &label("Q-ascent 10 steps, candle autograd"), ca, None, Some(f.p50));
             }
         });
     }

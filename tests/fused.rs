@@ -91,6 +91,38 @@ fn fused_sampling_and_ranking_match_candle_for_every_sampler_activation_and_guid
     }
 }
 
+/// ∇_z Σ min(Q1, Q2) by candle's autograd: (k, obs) states, (k, n, latent) latents.
+fn candle_grad(q: &TwinQ, states: &[f32], lat: &[f32], n: usize) -> Vec<f32> {
+    let k = states.len() / 4;
+    let st = Tensor::from_slice(states, (k, 4), &Device::Cpu).unwrap();
+    let z = candle_core::Var::from_tensor(&Tensor::from_slice(lat, (k, n, 16), &Device::Cpu).unwrap()).unwrap();
+    let grads = q.min_q_grouped(&st, z.as_tensor()).unwrap().sum_all().unwrap().backward().unwrap();
+    values(grads.get(z.as_tensor()).unwrap())
+}
+
+/// The largest gradient difference relative to the gradient's own largest entry.
+fn relative_grad_diff(want: &[f32], got: &[f32]) -> f32 {
+    let scale = want.iter().fold(0f32, |m, x| m.max(x.abs()));
+    assert!(scale > 0.0, "a zero gradient tests nothing");
+    max_abs_diff(want, got) / scale
+}
+
+#[test]
+fn fused_q_gradient_matches_candle_autograd_for_every_activation() {
+    for act in [Activation::GeluErf, Activation::GeluTanh, Activation::Relu, Activation::Silu] {
+        let (den, q, sched) = networks(act);
+        let fused = FusedNetworks::new(&den, &q, &Device::Cpu, DType::F32).unwrap().unwrap();
+        // Latents from the prior, spread by a pattern so both heads win some rows; 37 rows per
+        // state straddle a 2-thread pool's chunks.
+        let (lat, _) = both(&den, &fused, &sched, &SamplerConfig::default(), 37, 0.0);
+        let lat: Vec<f32> = lat.iter().enumerate().map(|(i, x)| x + 0.7 * ((i * 31 % 17) as f32 / 8.5 - 1.0)).collect();
+        let want = candle_grad(&q, &STATES, &lat, 37);
+        let got = fused.min_q_grad(&STATES, &lat, 37).unwrap();
+        let d = relative_grad_diff(&want, &got);
+        assert!(d <= 1e-3, "{act:?}: the Q gradient differs by {d} of its scale");
+    }
+}
+
 #[test]
 fn fused_networks_are_built_only_for_cpu_f32() {
     let (den, q, _) = networks(Activation::GeluErf);
@@ -108,6 +140,7 @@ fn fused_path_rejects_mismatched_buffers() {
     assert!(fused.sample(&sched, &cfg, &STATES, 4, 0.0, &mut noise).is_err(), "3 states, 1 stream");
     assert!(fused.sample(&sched, &cfg, &STATES[..4], 0, 0.0, &mut noise).is_err(), "n = 0");
     assert!(fused.min_q(&STATES[..4], &[0.0; 16 * 3], 4).is_err(), "3 latents for n = 4");
+    assert!(fused.min_q_grad(&STATES[..4], &[0.0; 16 * 3], 4).is_err(), "3 latents for n = 4");
 }
 
 /// The shipped bundles (trained weights), at their own defaults (n = 500, DDIM-10): the same
@@ -132,5 +165,7 @@ fn fused_path_matches_candle_on_the_shipped_bundles() {
             assert!(max_abs_diff(w, g) <= 1e-3, "{name}: Q differs by {}", max_abs_diff(w, g));
             assert_eq!(argmax(w), argmax(g), "{name}: state {s} picks another latent");
         }
+        let d = relative_grad_diff(&candle_grad(&b.q, &STATES, &want, n), &fused.min_q_grad(&STATES, &want, n).unwrap());
+        assert!(d <= 1e-3, "{name}: the Q gradient differs by {d} of its scale");
     }
 }

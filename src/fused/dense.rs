@@ -62,6 +62,14 @@ impl Dense {
             .expect("dense buffer sizes. This is a bug.");
     }
 
+    /// The input gradient `dx = dy·W` for `rows` rows: `dy` is (rows, out), `dx` is (rows, in),
+    /// both row-major (the backward of [`Self::matmul`]; single-threaded like it).
+    pub fn matmul_input_grad(&self, dy: &[f32], rows: usize, dx: &mut [f32]) {
+        let (i, o) = (self.input, self.output);
+        kernel::matmul_into_serial(dx, Mat::rows(0, rows, i, i), dy, Mat::rows(0, rows, o, o), &self.wt, Mat::rows(0, i, o, o).t(), false)
+            .expect("dense buffer sizes. This is a bug.");
+    }
+
     /// `x·Wᵀ + b` for rows (a convenience for per-plan and per-step terms).
     pub fn forward(&self, x: &[f32], rows: usize) -> Vec<f32> {
         let mut y = vec![0.0; rows * self.output];

@@ -19,6 +19,7 @@ mod dense;
 mod denoiser;
 mod mlp;
 mod q;
+mod q_grad;
 mod rows;
 mod sampler;
 
@@ -62,11 +63,33 @@ impl FusedNetworks {
     /// # Shapes
     /// `states`: (k, obs), `latents`: (k·n, latent), both row-major → (k·n,).
     pub fn min_q(&self, states: &[f32], latents: &[f32], n: usize) -> Result<Vec<f32>> {
+        self.per_latent_rows("min_q", states, latents, n, |zc, rows, group, cond| self.q.min_q(zc, rows, group, cond))
+    }
+
+    /// ∇_z min(Q1, Q2)(s, z) of `n` latents per state (the candle twins' autograd gives the same,
+    /// `tests/fused.rs`), for Q-ascent.
+    ///
+    /// # Shapes
+    /// `states`: (k, obs), `latents`: (k·n, latent), both row-major → (k·n·latent,).
+    pub fn min_q_grad(&self, states: &[f32], latents: &[f32], n: usize) -> Result<Vec<f32>> {
+        self.per_latent_rows("min_q_grad", states, latents, n, |zc, rows, group, cond| self.q.min_q_grad(zc, rows, group, cond))
+    }
+
+    /// Checks the shapes, conditions Q on the k states once, and runs `f` over chunks of latent
+    /// rows on the rayon pool (row `r` of a chunk belongs to state `group(r)`), concatenated.
+    fn per_latent_rows(
+        &self,
+        what: &str,
+        states: &[f32],
+        latents: &[f32],
+        n: usize,
+        f: impl Fn(&[f32], usize, &dyn Fn(usize) -> usize, &q::QCondition) -> Vec<f32> + Sync,
+    ) -> Result<Vec<f32>> {
         let (obs, latent) = (self.denoiser.obs_dim(), self.denoiser.latent_dim());
         let k = states.len() / obs.max(1);
         if states.len() != k * obs || latents.len() != k * n * latent || n == 0 {
             return Err(Error::Config(format!(
-                "min_q: {} state values and {} latent values are not {k} × {obs} and {k} × {n} × {latent}",
+                "{what}: {} state values and {} latent values are not {k} × {obs} and {k} × {n} × {latent}",
                 states.len(),
                 latents.len()
             )));
@@ -78,7 +101,7 @@ impl FusedNetworks {
             .enumerate()
             .map(|(c, zc)| {
                 let first = c * chunk;
-                self.q.min_q(zc, zc.len() / latent, &|r| (first + r) / n, &cond)
+                f(zc, zc.len() / latent, &|r| (first + r) / n, &cond)
             })
             .collect();
         Ok(parts.concat())

@@ -11,13 +11,13 @@ use super::rows::RowAdd;
 use crate::models::{QNet, TwinQ};
 
 #[derive(Debug, Clone)]
-struct Head {
+pub(super) struct Head {
     state_enc: FusedMlp,
-    latent_enc: FusedMlp,
+    pub(super) latent_enc: FusedMlp,
     /// The head's first layer over the state features (with its bias), and over the latent's.
     first_s: Dense,
-    first_z: Dense,
-    head: FusedMlp,
+    pub(super) first_z: Dense,
+    pub(super) head: FusedMlp,
 }
 
 impl Head {
@@ -49,13 +49,13 @@ impl Head {
 /// The per-plan state terms of both heads.
 #[derive(Debug, Clone)]
 pub(crate) struct QCondition {
-    terms: [Vec<f32>; 2],
+    pub(super) terms: [Vec<f32>; 2],
 }
 
 /// The fused twin of a [`TwinQ`].
 #[derive(Debug, Clone)]
 pub(crate) struct FusedTwinQ {
-    heads: [Head; 2],
+    pub(super) heads: [Head; 2],
 }
 
 impl FusedTwinQ {

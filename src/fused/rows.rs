@@ -11,9 +11,9 @@ use crate::nn::{Activation, LayerNorm};
 /// A LayerNorm's scale and shift, (d,) each.
 #[derive(Debug, Clone)]
 pub(crate) struct Norm {
-    weight: Vec<f32>,
-    bias: Vec<f32>,
-    eps: f32,
+    pub(super) weight: Vec<f32>,
+    pub(super) bias: Vec<f32>,
+    pub(super) eps: f32,
 }
 
 impl Norm {
@@ -131,7 +131,7 @@ fn gelu_erf<const FMA: bool>(x: f32) -> f32 {
 
 /// In-place activation of a slice.
 #[inline(always)]
-fn activate<const FMA: bool>(xs: &mut [f32], act: Activation) {
+pub(super) fn activate<const FMA: bool>(xs: &mut [f32], act: Activation) {
     match act {
         Activation::Relu => xs.iter_mut().for_each(|x| *x = x.max(0.0)),
         Activation::GeluErf => xs.iter_mut().for_each(|x| *x = gelu_erf::<FMA>(*x)),

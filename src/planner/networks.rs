@@ -95,7 +95,14 @@ impl PolicyNetworks for Bundle {
     }
 
     fn min_q_grad(&self, states: &Tensor, latents: &Tensor) -> Result<Tensor> {
-        min_q_grad(&self.q, states, latents)
+        match &self.fused {
+            Some(f) => {
+                let (k, n, latent) = latents.dims3()?;
+                let g = f.min_q_grad(&states.flatten_all()?.to_vec1::<f32>()?, &latents.flatten_all()?.to_vec1::<f32>()?, n)?;
+                Ok(Tensor::from_vec(g, (k, n, latent), &self.device)?)
+            }
+            None => min_q_grad(&self.q, states, latents),
+        }
     }
 
     fn value(&self, states: &Tensor) -> Result<Tensor> {
