@@ -172,7 +172,7 @@ fn main() {
                 // Q-ascent (`planner.q_ascent`, 10 steps): the same re-plan with each candidate
                 // climbed on min(Q1, Q2); the gradient on the fused path and by candle's autograd.
                 let mut qa = o.clone();
-                qa.q_ascent = QAscent { steps: 10, step_size: 0.4 };
+                qa.q_ascent = QAscent { steps: 10, step_size: 0.4, ..Default::default() };
                 let fa = time(reps.min(20), || drop(fused.plan(&refs, &qa, &seeds).unwrap()));
                 row(t, &label("Q-ascent 10 steps, fused"), fa, None, Some(f.p50));
                 let ca = time(reps.min(5), || drop(candle.plan(&refs, &qa, &seeds).unwrap()));

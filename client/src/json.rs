@@ -11,7 +11,7 @@ pub fn options(o: &pb::EpisodeOptions) -> Value {
         ($($f:ident),*) => { $( if let Some(v) = &o.$f { m.insert(stringify!($f).into(), json!(v)); } )* };
     }
     put!(num_samples, sampler, sampler_steps, mode, guidance_weight, eta, extra_steps, revaluation_margin, max_resamples,
-         check_after_plan, min_steps_between, reuse_steps, q_ascent_steps, q_ascent_step, ranker);
+         check_after_plan, min_steps_between, reuse_steps, q_ascent_steps, q_ascent_step, ranker, q_ascent_when);
     Value::Object(m)
 }
 

@@ -263,6 +263,9 @@ struct EpisodeArgs {
     /// How a plan picks its latent: q (the paper) or future_value (V of the predicted end state).
     #[arg(long)]
     ranker: Option<String>,
+    /// Which plans Q-ascent refines: always, or stuck (only when no proposal beats the present state).
+    #[arg(long)]
+    q_ascent_when: Option<String>,
 }
 
 impl EpisodeArgs {
@@ -283,6 +286,7 @@ impl EpisodeArgs {
             q_ascent_steps: self.q_ascent_steps,
             q_ascent_step: self.q_ascent_step,
             ranker: self.ranker.clone(),
+            q_ascent_when: self.q_ascent_when.clone(),
         }
     }
 

@@ -109,6 +109,7 @@ pub fn options_to_pb(o: &EpisodeOptions, schedule: &Schedule) -> pb::EpisodeOpti
         q_ascent_steps: Some(o.q_ascent.steps),
         q_ascent_step: Some(o.q_ascent.step_size),
         ranker: Some(o.ranker.name().into()),
+        q_ascent_when: Some(o.q_ascent.when.name().into()),
     }
 }
 

@@ -34,7 +34,7 @@ mod step;
 pub use episode::{Decision, Episode, EpisodeCounters, ReplanReason};
 pub use networks::PolicyNetworks;
 pub use normalize::Normalizer;
-pub use options::{EpisodeOptions, MAX_Q_ASCENT_STEPS, Mode, QAscent, Ranker};
+pub use options::{AscentWhen, EpisodeOptions, MAX_Q_ASCENT_STEPS, Mode, QAscent, Ranker};
 pub use plan::Plan;
 pub use policy::{ModelCard, Policy};
 pub use revaluation::RevaluationOptions;

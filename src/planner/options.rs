@@ -113,11 +113,12 @@ impl Ranker {
     }
 }
 
-/// Q-guided latent refinement, a departure from the paper (off by default): after sampling, each
-/// candidate z takes `steps` normalised gradient-ascent steps on min(Q1, Q2)(s, ·),
+/// Q-guided latent refinement, a departure from the paper (off by default): each candidate z
+/// takes `steps` normalised gradient-ascent steps on min(Q1, Q2)(s, ·),
 /// `z ← z + step_size · ∇z / ‖∇z‖`, so it moves at most `steps · step_size` from where μψ put
 /// it; then the candidates are ranked as usual. Proposals at one state are as narrow as the data
-/// (docs/results.md, the hold check); this lets Q look just beyond them.
+/// (docs/results.md, the hold check); this lets Q look just beyond them. `when` says which plans
+/// climb: every plan, or only those after which no proposal beats the present state.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default)]
 pub struct QAscent {
@@ -125,12 +126,59 @@ pub struct QAscent {
     pub steps: u32,
     /// Length of each step in latent units (the prior's scale is about 1).
     pub step_size: f64,
+    /// Which plans climb.
+    pub when: AscentWhen,
 }
 
 impl QAscent {
     /// Whether it changes nothing (no steps, or steps of length 0).
     pub fn is_off(&self) -> bool {
         self.steps == 0 || self.step_size == 0.0
+    }
+
+    /// Whether every plan climbs (on, and `when` is [`AscentWhen::Always`]).
+    pub fn on_every_plan(&self) -> bool {
+        !self.is_off() && self.when == AscentWhen::Always
+    }
+
+    /// Whether a plan whose kept candidate leads below the present state gets a climbed one.
+    pub fn when_stuck(&self) -> bool {
+        !self.is_off() && self.when == AscentWhen::Stuck
+    }
+}
+
+/// Which plans Q-ascent refines.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum AscentWhen {
+    /// Every plan's candidates climb before they are ranked.
+    #[default]
+    Always,
+    /// Plans are made from μψ's proposals as usual (with the mode's re-samples). Only when the
+    /// kept plan still fails Adaptive Revaluation's test, V(s_now) > V(ŝ_{t+H}) + margin (no
+    /// proposal leads somewhere better than here: near the goal, by the hold check), one more plan
+    /// is made from fresh candidates that climb, and it replaces the kept one. In mode
+    /// `no_revaluation` the same test decides at each horizon re-plan; mode `ldcq` never
+    /// evaluates V and refuses it.
+    Stuck,
+}
+
+impl AscentWhen {
+    /// Parses `always`, `stuck` (case-insensitive).
+    pub fn parse(s: &str) -> Result<Self> {
+        match s.to_ascii_lowercase().as_str() {
+            "always" => Ok(Self::Always),
+            "stuck" => Ok(Self::Stuck),
+            other => Err(Error::invalid("q_ascent_when", format!("unknown value {other:?} (always, stuck)"))),
+        }
+    }
+
+    /// The wire name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Always => "always",
+            Self::Stuck => "stuck",
+        }
     }
 }
 
@@ -160,6 +208,9 @@ impl EpisodeOptions {
         }
         if !a.step_size.is_finite() || !(0.0..=10.0).contains(&a.step_size) {
             return Err(Error::invalid("q_ascent_step", format!("must be in [0, 10], got {}", a.step_size)));
+        }
+        if a.when == AscentWhen::Stuck && !self.mode.uses_value() {
+            return Err(Error::invalid("q_ascent_when", "stuck tests V(s_now) against V(ŝ_{t+H}), which mode ldcq never evaluates"));
         }
         if self.ranker == Ranker::FutureValue && !self.mode.uses_value() {
             return Err(Error::invalid("ranker", "future_value ranks by V, which mode ldcq never evaluates"));

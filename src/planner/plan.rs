@@ -4,6 +4,7 @@
 
 use candle_core::Tensor;
 
+use super::revaluation::triggers;
 use super::{EpisodeOptions, Planner, PolicyNetworks, Ranker};
 use crate::diffusion::SeededNoise;
 use crate::error::{Error, Result};
@@ -44,35 +45,46 @@ pub(crate) struct PlanCore {
 
 impl<M: PolicyNetworks> Planner<M> {
     /// Plans for `k` normalised states that share `opts`, one noise stream each, in one batched
-    /// pass through every network.
+    /// pass through every network. The candidates climb Q (`opts.q_ascent`) when `ascend`.
     pub(crate) fn plan_normalized(
         &self,
         states: &[&[f32]],
         opts: &EpisodeOptions,
         noise: &mut [SeededNoise],
         keep_candidates: bool,
+        ascend: bool,
     ) -> Result<Vec<PlanCore>> {
         let st = self.tensor(states, self.nets.obs_dim())?;
         let mut lat = self.nets.sample_latents(&st, opts.num_samples, &opts.sampler, opts.guidance_weight, noise)?;
-        let a = opts.q_ascent;
-        for _ in 0..a.steps {
-            // z ← z + η·g/‖g‖ per latent (a zero gradient leaves its latent where it is).
-            let g = self.nets.min_q_grad(&st, &lat)?;
-            let norm = g.sqr()?.sum_keepdim(2)?.sqrt()?.clamp(1e-12, f64::INFINITY)?;
-            lat = (lat + (g.broadcast_div(&norm)? * a.step_size)?)?;
+        if ascend {
+            lat = self.climb(&st, lat, opts)?;
         }
         self.rank(&st, &lat, opts, keep_candidates)
     }
 
+    /// Q-ascent (`opts.q_ascent`) of candidates `lat` (k, n, latent) at states `st` (k, obs):
+    /// `z ← z + η·g/‖g‖` per latent, `steps` times (a zero gradient leaves its latent in place).
+    fn climb(&self, st: &Tensor, mut lat: Tensor, opts: &EpisodeOptions) -> Result<Tensor> {
+        let a = opts.q_ascent;
+        for _ in 0..a.steps {
+            let g = self.nets.min_q_grad(st, &lat)?;
+            let norm = g.sqr()?.sum_keepdim(2)?.sqrt()?.clamp(1e-12, f64::INFINITY)?;
+            lat = (lat + (g.broadcast_div(&norm)? * a.step_size)?)?;
+        }
+        Ok(lat)
+    }
+
     /// Plans for `k` normalised states from given candidates instead of sampled ones: `draws[i]`
     /// holds state i's latents, (n, latent) row-major, the same n for every state (a draw kept
-    /// from an earlier plan, see [`super::RevaluationOptions::reuse_steps`]).
+    /// from an earlier plan, see [`super::RevaluationOptions::reuse_steps`], or the candidates of a
+    /// plan that Q-ascent `when = stuck` climbs). The candidates climb Q first when `ascend`.
     pub(crate) fn plan_from_draws(
         &self,
         states: &[&[f32]],
         draws: &[&[f32]],
         opts: &EpisodeOptions,
         keep_candidates: bool,
+        ascend: bool,
     ) -> Result<Vec<PlanCore>> {
         let latent = self.nets.latent_dim();
         let n = draws.first().map_or(0, |d| d.len() / latent.max(1));
@@ -81,7 +93,10 @@ impl<M: PolicyNetworks> Planner<M> {
         }
         let st = self.tensor(states, self.nets.obs_dim())?;
         let flat: Vec<f32> = draws.concat();
-        let lat = candle_core::Tensor::from_vec(flat, (states.len(), n, latent), self.device())?;
+        let mut lat = candle_core::Tensor::from_vec(flat, (states.len(), n, latent), self.device())?;
+        if ascend {
+            lat = self.climb(&st, lat, opts)?;
+        }
         self.rank(&st, &lat, opts, keep_candidates)
     }
 
@@ -140,7 +155,22 @@ impl<M: PolicyNetworks> Planner<M> {
         let norm: Vec<Vec<f32>> = observations.iter().map(|o| self.normalizer.observation(o)).collect::<Result<_>>()?;
         let rows: Vec<&[f32]> = norm.iter().map(Vec::as_slice).collect();
         let mut noise: Vec<SeededNoise> = seeds.iter().map(|&s| SeededNoise::new(s)).collect();
-        let cores = self.plan_normalized(&rows, opts, &mut noise, true)?;
+        let mut cores = self.plan_normalized(&rows, opts, &mut noise, true, opts.q_ascent.on_every_plan())?;
+        if opts.q_ascent.when_stuck() {
+            // As an episode's step does: a plan that leads below the present state is replaced by
+            // the plan its own candidates make once they climb Q.
+            let v_now = self.nets.value(&self.tensor(&rows, self.nets.obs_dim())?)?.to_vec1::<f32>()?;
+            let stuck: Vec<usize> =
+                (0..rows.len()).filter(|&i| triggers(Some(v_now[i]), cores[i].v_future, opts.revaluation.margin)).collect();
+            if !stuck.is_empty() {
+                let st: Vec<&[f32]> = stuck.iter().map(|&i| rows[i]).collect();
+                let draws: Vec<&[f32]> = stuck.iter().map(|&i| candidates_of(&cores[i])).collect::<Result<_>>()?;
+                let climbed = self.plan_from_draws(&st, &draws, opts, true, true)?;
+                for (&i, c) in stuck.iter().zip(climbed) {
+                    cores[i] = c;
+                }
+            }
+        }
         let zs: Vec<&[f32]> = cores.iter().map(|c| c.z.as_slice()).collect();
         let actions = self
             .nets
@@ -165,6 +195,11 @@ impl<M: PolicyNetworks> Planner<M> {
             })
             .collect())
     }
+}
+
+/// The candidate latents a plan kept, (n, latent) row-major.
+pub(crate) fn candidates_of(p: &PlanCore) -> Result<&[f32]> {
+    p.candidates.as_ref().map(|(l, _, _)| l.as_slice()).ok_or_else(|| Error::Planning("the plan kept no candidates. This is a bug.".into()))
 }
 
 /// Index of the largest finite value (first on ties); `None` when none is finite.

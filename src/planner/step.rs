@@ -5,8 +5,8 @@
 use std::sync::Arc;
 
 use super::episode::{ActivePlan, Decision, Episode, KeptDraws, ReplanReason};
-use super::plan::PlanCore;
-use super::revaluation::improves;
+use super::plan::{PlanCore, candidates_of};
+use super::revaluation::{improves, triggers};
 use super::{Planner, PolicyNetworks};
 use crate::diffusion::SeededNoise;
 use crate::error::{Error, Result};
@@ -151,8 +151,8 @@ impl<M: PolicyNetworks> Planner<M> {
                 if !fresh.is_empty() {
                     let rows: Vec<&[f32]> = fresh.iter().map(|&i| state(i)).collect();
                     let mut streams: Vec<SeededNoise> = fresh.iter().map(|&i| replan_of(replans, i).fork.fork()).collect();
-                    let keep = fresh.iter().any(|&i| episodes[i].options.revaluation.reuse_steps > 0);
-                    let plans = self.plan_normalized(&rows, opts, &mut streams, keep)?;
+                    let keep = fresh.iter().any(|&i| episodes[i].options.revaluation.reuse_steps > 0) || opts.q_ascent.when_stuck();
+                    let plans = self.plan_normalized(&rows, opts, &mut streams, keep, opts.q_ascent.on_every_plan())?;
                     for (&i, p) in fresh.iter().zip(plans) {
                         let keep = episodes[i].options.revaluation.reuse_steps > 0;
                         replan_of(replans, i).offer(p, round > 0, keep);
@@ -163,7 +163,7 @@ impl<M: PolicyNetworks> Planner<M> {
                     let kept: Vec<Arc<Vec<Vec<f32>>>> =
                         reusing.iter().map(|&i| Arc::clone(replan_of(replans, i).reuse.as_ref().expect("partitioned above. This is a bug."))).collect();
                     let draws: Vec<&[f32]> = kept.iter().map(|d| d[round as usize].as_slice()).collect();
-                    let plans = self.plan_from_draws(&rows, &draws, opts, false)?;
+                    let plans = self.plan_from_draws(&rows, &draws, opts, opts.q_ascent.when_stuck(), false)?;
                     for (&i, p) in reusing.iter().zip(plans) {
                         let r = replan_of(replans, i);
                         r.reused = true;
@@ -178,6 +178,43 @@ impl<M: PolicyNetworks> Planner<M> {
                 o.revaluation.resamples(o.mode, r.resamples, v_now[i], p.v_future)
             });
             round += 1;
+        }
+        self.ascend_where_stuck(episodes, replans, state, v_now)
+    }
+
+    /// Q-ascent `when = stuck`: each re-plan whose kept plan still leads below the present state
+    /// (V(s_now) > V(ŝ_{t+H}) + margin) is replaced by the plan its own candidates make once they
+    /// climb Q (counted as one more re-sample).
+    fn ascend_where_stuck<'s>(
+        &self,
+        episodes: &[&mut Episode<M>],
+        replans: &mut [Option<Replan>],
+        state: &dyn Fn(usize) -> &'s [f32],
+        v_now: &[Option<f32>],
+    ) -> Result<()> {
+        let stuck: Vec<usize> = (0..replans.len())
+            .filter(|&i| {
+                let o = &episodes[i].options;
+                replans[i].as_ref().is_some_and(|r| {
+                    o.q_ascent.when_stuck() && triggers(v_now[i], r.plan.as_ref().and_then(|p| p.v_future), o.revaluation.margin)
+                })
+            })
+            .collect();
+        for group in group_by_options(&stuck, episodes) {
+            let opts = &episodes[group[0]].options;
+            let rows: Vec<&[f32]> = group.iter().map(|&i| state(i)).collect();
+            let plans = {
+                let draws: Vec<&[f32]> = group
+                    .iter()
+                    .map(|&i| candidates_of(replans[i].as_ref().and_then(|r| r.plan.as_ref()).expect("stuck re-plans have a plan. This is a bug.")))
+                    .collect::<Result<_>>()?;
+                self.plan_from_draws(&rows, &draws, opts, false, true)?
+            };
+            for (&i, p) in group.iter().zip(plans) {
+                let r = replan_of(replans, i);
+                r.resamples += 1;
+                r.plan = Some(p);
+            }
         }
         Ok(())
     }
@@ -220,14 +257,12 @@ impl Replan {
 
     /// Takes `p` if it is the first plan or improves on the kept one; counts re-samples, and
     /// keeps `p`'s sampled latents when `keep_draw`.
-    fn offer(&mut self, mut p: PlanCore, resample: bool, keep_draw: bool) {
+    fn offer(&mut self, p: PlanCore, resample: bool, keep_draw: bool) {
         if resample {
             self.resamples += 1;
         }
-        if let Some((latents, _, _)) = p.candidates.take()
-            && keep_draw
-        {
-            self.draws.push(latents);
+        if keep_draw && let Some((latents, _, _)) = &p.candidates {
+            self.draws.push(latents.clone());
         }
         if self.plan.as_ref().is_none_or(|old| improves(p.v_future, old.v_future)) {
             self.plan = Some(p);
@@ -244,7 +279,9 @@ impl<M: PolicyNetworks> Episode<M> {
                 self.kept = Some(KeptDraws { step: self.counters.steps, draws: Arc::new(r.draws) });
             }
             self.noise = r.noise;
-            self.plan = Some(ActivePlan { core: r.plan.expect("planned before commit. This is a bug."), executed: 0 });
+            let mut core = r.plan.expect("planned before commit. This is a bug.");
+            core.candidates = None; // only a step's own re-plans read them
+            self.plan = Some(ActivePlan { core, executed: 0 });
             self.counters.plans += 1 + u64::from(resamples);
             self.counters.resamples += u64::from(resamples);
             match reason {
@@ -274,7 +311,8 @@ impl<M: PolicyNetworks> Episode<M> {
     }
 }
 
-/// Groups episode indices whose sampling options (n, sampler, guidance, mode's use of V) match.
+/// Groups episode indices whose planning options match: n, sampler, guidance, whether the mode
+/// evaluates V, Q-ascent and the ranker (a group plans with its first member's options).
 fn group_by_options<M: PolicyNetworks>(idx: &[usize], episodes: &[&mut Episode<M>]) -> Vec<Vec<usize>> {
     let mut groups: Vec<Vec<usize>> = Vec::new();
     for &i in idx {
@@ -285,6 +323,8 @@ fn group_by_options<M: PolicyNetworks>(idx: &[usize], episodes: &[&mut Episode<M
                 && p.sampler == o.sampler
                 && p.guidance_weight == o.guidance_weight
                 && p.mode.uses_value() == o.mode.uses_value()
+                && p.q_ascent == o.q_ascent
+                && p.ranker == o.ranker
         };
         match groups.iter_mut().find(|g| same(g[0])) {
             Some(g) => g.push(i),

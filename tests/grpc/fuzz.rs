@@ -187,6 +187,7 @@ fn options() -> impl Strategy<Value = pb::EpisodeOptions> {
                     q_ascent_steps: None,
                     q_ascent_step: None,
                     ranker: None,
+                    q_ascent_when: None,
                 }
             },
         )

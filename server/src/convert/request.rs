@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use diar::planner::ModelCard;
 use diar::diffusion::{SamplerConfig, Schedule, Variance};
-use diar::planner::{EpisodeOptions, Mode, Ranker};
+use diar::planner::{AscentWhen, EpisodeOptions, Mode, Ranker};
 
 use crate::episodes::{EpisodeEntry, EpisodeStore};
 use crate::pb;
@@ -210,6 +210,9 @@ pub fn resolve_options(
     }
     if let Some(x) = r.q_ascent_step {
         o.q_ascent.step_size = x;
+    }
+    if let Some(name) = &r.q_ascent_when {
+        o.q_ascent.when = AscentWhen::parse(name).map_err(|e| ServeError::from(e).in_field(prefix))?;
     }
     if let Some(name) = &r.ranker {
         o.ranker = Ranker::parse(name).map_err(|e| ServeError::from(e).in_field(prefix))?;

@@ -19,7 +19,7 @@ REPLAN_REASON_HORIZON: ReplanReason
 REPLAN_REASON_REVALUATION: ReplanReason
 
 class EpisodeOptions(_message.Message):
-    __slots__ = ("num_samples", "sampler", "sampler_steps", "mode", "guidance_weight", "eta", "extra_steps", "revaluation_margin", "max_resamples", "check_after_plan", "min_steps_between", "reuse_steps", "q_ascent_steps", "q_ascent_step", "ranker")
+    __slots__ = ("num_samples", "sampler", "sampler_steps", "mode", "guidance_weight", "eta", "extra_steps", "revaluation_margin", "max_resamples", "check_after_plan", "min_steps_between", "reuse_steps", "q_ascent_steps", "q_ascent_step", "ranker", "q_ascent_when")
     NUM_SAMPLES_FIELD_NUMBER: _ClassVar[int]
     SAMPLER_FIELD_NUMBER: _ClassVar[int]
     SAMPLER_STEPS_FIELD_NUMBER: _ClassVar[int]
@@ -35,6 +35,7 @@ class EpisodeOptions(_message.Message):
     Q_ASCENT_STEPS_FIELD_NUMBER: _ClassVar[int]
     Q_ASCENT_STEP_FIELD_NUMBER: _ClassVar[int]
     RANKER_FIELD_NUMBER: _ClassVar[int]
+    Q_ASCENT_WHEN_FIELD_NUMBER: _ClassVar[int]
     num_samples: int
     sampler: str
     sampler_steps: int
@@ -50,7 +51,8 @@ class EpisodeOptions(_message.Message):
     q_ascent_steps: int
     q_ascent_step: float
     ranker: str
-    def __init__(self, num_samples: _Optional[int] = ..., sampler: _Optional[str] = ..., sampler_steps: _Optional[int] = ..., mode: _Optional[str] = ..., guidance_weight: _Optional[float] = ..., eta: _Optional[float] = ..., extra_steps: _Optional[int] = ..., revaluation_margin: _Optional[float] = ..., max_resamples: _Optional[int] = ..., check_after_plan: _Optional[bool] = ..., min_steps_between: _Optional[int] = ..., reuse_steps: _Optional[int] = ..., q_ascent_steps: _Optional[int] = ..., q_ascent_step: _Optional[float] = ..., ranker: _Optional[str] = ...) -> None: ...
+    q_ascent_when: str
+    def __init__(self, num_samples: _Optional[int] = ..., sampler: _Optional[str] = ..., sampler_steps: _Optional[int] = ..., mode: _Optional[str] = ..., guidance_weight: _Optional[float] = ..., eta: _Optional[float] = ..., extra_steps: _Optional[int] = ..., revaluation_margin: _Optional[float] = ..., max_resamples: _Optional[int] = ..., check_after_plan: _Optional[bool] = ..., min_steps_between: _Optional[int] = ..., reuse_steps: _Optional[int] = ..., q_ascent_steps: _Optional[int] = ..., q_ascent_step: _Optional[float] = ..., ranker: _Optional[str] = ..., q_ascent_when: _Optional[str] = ...) -> None: ...
 
 class ListModelsRequest(_message.Message):
     __slots__ = ()
