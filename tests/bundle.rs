@@ -252,3 +252,29 @@ fn a_manifests_revaluation_margin_is_every_episodes_default() {
     // Saving the manifest keeps the margin.
     assert_eq!(serde_json::to_value(&b.manifest).unwrap()["planner"]["revaluation_margin"], 0.05);
 }
+
+#[test]
+fn a_manifests_q_ascent_is_every_episodes_default() {
+    use diar::planner::{AscentWhen, Mode, Planner, QAscent};
+
+    let tmp = tempfile::tempdir().unwrap();
+    fresh(tmp.path());
+    // Written without the key (no ascent), so existing bundles read the same.
+    let raw: serde_json::Value = serde_json::from_slice(&std::fs::read(tmp.path().join(MANIFEST_FILE)).unwrap()).unwrap();
+    assert!(raw["planner"].get("q_ascent").is_none(), "{}", raw["planner"]);
+    assert!(Planner::from_bundle(load(tmp.path()).unwrap()).unwrap().defaults().q_ascent.is_off());
+
+    // A manifest without `when` (written before it existed) climbs every plan, as it did.
+    edit_manifest(tmp.path(), |m| m["planner"]["q_ascent"] = serde_json::json!({"steps": 10, "step_size": 0.4}));
+    assert_eq!(load(tmp.path()).unwrap().manifest.planner.q_ascent.when, AscentWhen::Always);
+
+    edit_manifest(tmp.path(), |m| m["planner"]["q_ascent"] = serde_json::json!({"steps": 10, "step_size": 1.4, "when": "stuck"}));
+    let b = load(tmp.path()).unwrap();
+    let d = Planner::from_bundle(b.clone()).unwrap().defaults().clone();
+    assert_eq!((d.mode, d.q_ascent), (Mode::Diar, QAscent { steps: 10, step_size: 1.4, when: AscentWhen::Stuck }));
+    let saved = serde_json::to_value(&b.manifest).unwrap();
+    assert_eq!(saved["planner"]["q_ascent"]["when"].as_str(), Some("stuck"));
+    // A value the planner does not know is refused at load.
+    edit_manifest(tmp.path(), |m| m["planner"]["q_ascent"]["when"] = "sometimes".into());
+    assert!(load(tmp.path()).is_err());
+}

@@ -12,7 +12,7 @@ use std::sync::Arc;
 
 use candle_core::Device;
 use diar::Bundle;
-use diar::planner::{Decision, EpisodeOptions, Mode, Planner};
+use diar::planner::{Decision, EpisodeOptions, Mode, Planner, QAscent};
 use serde_json::{Value, json};
 
 const BUNDLES: [&str; 3] = ["maze2d-umaze", "maze2d-medium", "maze2d-large"];
@@ -51,9 +51,12 @@ fn record_bundle(name: &str) -> Value {
     let bundle = Bundle::load(&dir, &Device::Cpu).expect("shipped bundle loads");
     let norm = bundle.manifest.normalization.clone();
     let planner = Arc::new(Planner::from_bundle(bundle).expect("planner"));
+    // The planner settings the fixture was recorded with (the manifests' defaults then): n = 500,
+    // no Q-ascent; the manifests' sampler, guidance, ranker and margin are unchanged since.
+    let recorded = EpisodeOptions { num_samples: 500, q_ascent: QAscent::default(), mode: Mode::Diar, ..planner.defaults().clone() };
     let mut episodes = Vec::new();
     for (mode, seed) in [(Mode::Diar, 7u64), (Mode::NoRevaluation, 8)] {
-        let opts = EpisodeOptions { mode, ..planner.defaults().clone() };
+        let opts = EpisodeOptions { mode, ..recorded.clone() };
         let mut ep = planner.start_episode(opts, seed).expect("episode");
         let steps: Vec<Value> = (0..STEPS)
             .map(|t| decision_json(&ep.act(&observation(&norm.obs_mean, &norm.obs_std, t)).expect("act")))
@@ -61,7 +64,7 @@ fn record_bundle(name: &str) -> Value {
         episodes.push(json!({ "mode": format!("{mode:?}"), "seed": seed, "steps": steps }));
     }
     let obs = observation(&norm.obs_mean, &norm.obs_std, 3);
-    let plan = planner.plan(&[obs.as_slice()], planner.defaults(), &[11]).expect("plan").pop().expect("one plan");
+    let plan = planner.plan(&[obs.as_slice()], &recorded, &[11]).expect("plan").pop().expect("one plan");
     json!({
         "bundle": name,
         "episodes": episodes,
