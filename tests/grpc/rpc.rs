@@ -119,6 +119,9 @@ async fn modes_and_seeds() {
         min_steps_between: Some(2),
         check_after_plan: Some(false),
         reuse_steps: Some(4),
+        q_ascent_steps: Some(3),
+        q_ascent_step: Some(0.1),
+        q_ascent_when: Some("stuck".into()),
         ..Default::default()
     };
     let started =
@@ -127,6 +130,7 @@ async fn modes_and_seeds() {
     assert_eq!((o.sampler.as_deref(), o.sampler_steps, o.extra_steps, o.eta), (Some("ddpm"), Some(50), Some(2), None));
     assert_eq!((o.max_resamples, o.min_steps_between, o.check_after_plan), (Some(1), Some(2), Some(false)));
     assert_eq!(o.reuse_steps, Some(4));
+    assert_eq!((o.q_ascent_steps, o.q_ascent_step, o.q_ascent_when.as_deref()), (Some(3), Some(0.1), Some("stuck")));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
