@@ -131,10 +131,12 @@ fn stuck_ascent_climbs_only_the_plans_that_lead_below_the_present_state() {
 }
 
 #[test]
-fn stuck_ascent_is_refused_where_v_is_never_evaluated() {
+fn stuck_ascent_never_climbs_where_v_is_never_evaluated() {
+    // Mode ldcq never evaluates V, so the test never holds: its episodes are those of ascent off,
+    // and a manifest that climbs when stuck leaves that mode usable as it was.
     let (_tmp, p) = tiny();
-    let e = stuck(&p, Mode::Ldcq, 0.0).validate(p.schedule()).unwrap_err().to_string();
-    assert!(e.contains("q_ascent_when"), "{e}");
+    let off = EpisodeOptions { mode: Mode::Ldcq, ..p.defaults().clone() };
+    assert_eq!(run(&p, stuck(&p, Mode::Ldcq, -1e9), 3), run(&p, off, 3));
     assert!(AscentWhen::parse("sometimes").unwrap_err().to_string().contains("q_ascent_when"));
     assert_eq!(AscentWhen::parse("STUCK").unwrap(), AscentWhen::Stuck);
 }

@@ -156,10 +156,10 @@ pub enum AscentWhen {
     Always,
     /// Plans are made from μψ's proposals as usual (with the mode's re-samples). Only when the
     /// kept plan still fails Adaptive Revaluation's test, V(s_now) > V(ŝ_{t+H}) + margin (no
-    /// proposal leads somewhere better than here: near the goal, by the hold check), one more plan
-    /// is made from fresh candidates that climb, and it replaces the kept one. In mode
-    /// `no_revaluation` the same test decides at each horizon re-plan; mode `ldcq` never
-    /// evaluates V and refuses it.
+    /// proposal leads somewhere better than here: near the goal, by the hold check), the kept
+    /// plan's own candidates climb and the plan they make replaces it. In mode `no_revaluation`
+    /// the same test decides at each horizon re-plan. Mode `ldcq` never evaluates V, so the test
+    /// never holds and nothing climbs (a manifest's `stuck` leaves that mode the paper's LDCQ).
     Stuck,
 }
 
@@ -208,9 +208,6 @@ impl EpisodeOptions {
         }
         if !a.step_size.is_finite() || !(0.0..=10.0).contains(&a.step_size) {
             return Err(Error::invalid("q_ascent_step", format!("must be in [0, 10], got {}", a.step_size)));
-        }
-        if a.when == AscentWhen::Stuck && !self.mode.uses_value() {
-            return Err(Error::invalid("q_ascent_when", "stuck tests V(s_now) against V(ŝ_{t+H}), which mode ldcq never evaluates"));
         }
         if self.ranker == Ranker::FutureValue && !self.mode.uses_value() {
             return Err(Error::invalid("ranker", "future_value ranks by V, which mode ldcq never evaluates"));

@@ -54,15 +54,6 @@ async fn invalid_arguments_name_the_field() {
             "options.ranker",
         ),
         (pb::EpisodeOptions { q_ascent_when: Some("sometimes".into()), ..Default::default() }, "options.q_ascent_when"),
-        (
-            pb::EpisodeOptions {
-                q_ascent_when: Some("stuck".into()),
-                q_ascent_steps: Some(2),
-                mode: Some("ldcq".into()),
-                ..Default::default()
-            },
-            "options.q_ascent_when",
-        ),
     ];
     for (o, field) in cases {
         assert_status(c.start_episode(start(o)).await, bad, &format!("{field}: "));
