@@ -29,7 +29,8 @@ pub struct Decision {
     pub action: Vec<f32>,
     /// Whether (and why) this step made a new plan.
     pub replanned: Option<ReplanReason>,
-    /// Extra re-samples this step made after its first plan (check right after a plan).
+    /// Extra re-samples this step made after its first plan (check right after a plan; a plan
+    /// climbed by Q-ascent `when = stuck` counts as one).
     pub resamples: u32,
     /// V(s_now), unless the mode never evaluates V.
     pub v_now: Option<f32>,
@@ -54,7 +55,7 @@ pub struct EpisodeCounters {
     pub replans_horizon: u64,
     /// Plans made for reason REVALUATION.
     pub replans_revaluation: u64,
-    /// Re-samples right after a plan.
+    /// Re-samples right after a plan (climbed plans of Q-ascent `when = stuck` included).
     pub resamples: u64,
     /// Plans computed in total (including re-samples).
     pub plans: u64,
