@@ -7,7 +7,7 @@
 
 use super::mlp::{FusedMlp, Layer};
 use super::q::{FusedTwinQ, Head, QCondition};
-use super::rows::{activate, add_to};
+use super::rows::{activate, add_to, row_stats};
 use crate::nn::Activation;
 use crate::nn::gelu::erf_rational;
 
@@ -32,9 +32,7 @@ fn finish(layer: &Layer, act: Activation, mut h: Vec<f32>, rows: usize) -> (Vec<
         xhat = vec![0.0; rows * d];
         rstd = vec![0.0; rows];
         for (r, row) in h.chunks_exact_mut(d).enumerate() {
-            let mean = row.iter().sum::<f32>() / d as f32;
-            let var = row.iter().map(|x| (x - mean) * (x - mean)).sum::<f32>() / d as f32;
-            let s = 1.0 / (var + norm.eps).sqrt();
+            let (mean, s) = row_stats(row, norm.eps);
             rstd[r] = s;
             for (j, x) in row.iter_mut().enumerate() {
                 let xh = (*x - mean) * s;

@@ -111,13 +111,19 @@ pub(crate) fn add_to(row: &mut [f32], v: &[f32]) {
     }
 }
 
-/// In-place LayerNorm of one row (two-pass mean and variance).
+/// A row's mean and 1 / √(σ² + ε), two-pass (the LayerNorm's statistics).
 #[inline(always)]
-fn layer_norm(row: &mut [f32], norm: &Norm) {
+pub(super) fn row_stats(row: &[f32], eps: f32) -> (f32, f32) {
     let d = row.len() as f32;
     let mean = lane_sum(row.len(), |j| row[j]) / d;
     let var = lane_sum(row.len(), |j| (row[j] - mean) * (row[j] - mean)) / d;
-    let rstd = 1.0 / (var + norm.eps).sqrt();
+    (mean, 1.0 / (var + eps).sqrt())
+}
+
+/// In-place LayerNorm of one row.
+#[inline(always)]
+fn layer_norm(row: &mut [f32], norm: &Norm) {
+    let (mean, rstd) = row_stats(row, norm.eps);
     for ((x, &w), &b) in row.iter_mut().zip(&norm.weight).zip(&norm.bias) {
         *x = (*x - mean) * rstd * w + b;
     }

@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::RevaluationOptions;
+use super::revaluation::triggers;
 use crate::bundle::PlannerDefaults;
 use crate::diffusion::{SamplerConfig, Schedule};
 use crate::error::{Error, Result};
@@ -71,6 +72,15 @@ impl EpisodeOptions {
             q_ascent: p.q_ascent,
             ranker: p.ranker,
         }
+    }
+}
+
+impl EpisodeOptions {
+    /// Whether a plan with V(ŝ_{t+H}) `v_future`, made at a state of value `v_now`, is replaced by
+    /// a climbed one: Q-ascent `when = stuck` and revaluation's test V(s_now) > V(ŝ_{t+H}) + margin
+    /// holds (never when either value is unknown).
+    pub fn climbs_when_stuck(&self, v_now: Option<f32>, v_future: Option<f32>) -> bool {
+        self.q_ascent.when_stuck() && triggers(v_now, v_future, self.revaluation.margin)
     }
 }
 

@@ -4,7 +4,6 @@
 
 use candle_core::Tensor;
 
-use super::revaluation::triggers;
 use super::{EpisodeOptions, Planner, PolicyNetworks, Ranker};
 use crate::diffusion::SeededNoise;
 use crate::error::{Error, Result};
@@ -161,7 +160,7 @@ impl<M: PolicyNetworks> Planner<M> {
             // the plan its own candidates make once they climb Q.
             let v_now = self.nets.value(&self.tensor(&rows, self.nets.obs_dim())?)?.to_vec1::<f32>()?;
             let stuck: Vec<usize> =
-                (0..rows.len()).filter(|&i| triggers(Some(v_now[i]), cores[i].v_future, opts.revaluation.margin)).collect();
+                (0..rows.len()).filter(|&i| opts.climbs_when_stuck(Some(v_now[i]), cores[i].v_future)).collect();
             if !stuck.is_empty() {
                 let st: Vec<&[f32]> = stuck.iter().map(|&i| rows[i]).collect();
                 let draws: Vec<&[f32]> = stuck.iter().map(|&i| candidates_of(&cores[i])).collect::<Result<_>>()?;

@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use super::episode::{ActivePlan, Decision, Episode, KeptDraws, ReplanReason};
 use super::plan::{PlanCore, candidates_of};
-use super::revaluation::{improves, triggers};
+use super::revaluation::improves;
 use super::{Planner, PolicyNetworks};
 use crate::diffusion::SeededNoise;
 use crate::error::{Error, Result};
@@ -194,10 +194,7 @@ impl<M: PolicyNetworks> Planner<M> {
     ) -> Result<()> {
         let stuck: Vec<usize> = (0..replans.len())
             .filter(|&i| {
-                let o = &episodes[i].options;
-                replans[i].as_ref().is_some_and(|r| {
-                    o.q_ascent.when_stuck() && triggers(v_now[i], r.plan.as_ref().and_then(|p| p.v_future), o.revaluation.margin)
-                })
+                replans[i].as_ref().is_some_and(|r| episodes[i].options.climbs_when_stuck(v_now[i], r.plan.as_ref().and_then(|p| p.v_future)))
             })
             .collect();
         for group in group_by_options(&stuck, episodes) {
