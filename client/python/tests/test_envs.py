@@ -135,3 +135,18 @@ def test_reference_score_runs():
     assert r["episodes"] == 3 and len(r["returns"]) == 3
     assert r["normalized_score"] == pytest.approx(normalized_score("umaze", r["mean_return"]))
     assert all(0 <= x <= 300 for x in r["returns"])
+
+
+def test_reference_score_reports_first_reach_and_hold_consistently():
+    """Re-planning at every reset, the data's controller reaches umaze's goal in every episode; its
+    first-reach credit (T - k) bounds its return (reward only from step k on), and the held
+    fraction is that return over T - k."""
+    r = reference_score("umaze", episodes=3, seed=0, replan=True)
+    T = get_maze("umaze").horizon
+    ks = r["first_success_steps"]
+    assert r["success_rate"] == 1.0 and all(k is not None and 0 <= k < T for k in ks)
+    assert r["first_reach_score"] == pytest.approx(normalized_score("umaze", float(np.mean([T - k for k in ks]))))
+    assert r["first_reach_score"] >= r["normalized_score"]
+    assert all(ret <= T - k for ret, k in zip(r["returns"], ks))
+    assert r["held_fraction_mean"] == pytest.approx(np.mean([ret / (T - k) for ret, k in zip(r["returns"], ks)]))
+    assert r["first_reach_step_median"] == pytest.approx(float(np.median(ks)))

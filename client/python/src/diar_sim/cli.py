@@ -127,7 +127,11 @@ def _reference_score(args) -> int:
         f"{r['env_id']} {label}: {r['episodes']} episodes, seed {r['seed']}: "
         f"mean return {r['mean_return']:.2f} (std {r['std_return']:.2f}), "
         f"normalized score {r['normalized_score']:.1f} "
-        f"(D4RL ref min {r['ref_min_score']}, max {r['ref_max_score']}); {r['steps_per_s']:.0f} steps/s"
+        f"(D4RL ref min {r['ref_min_score']}, max {r['ref_max_score']}); first-reach score "
+        f"{r['first_reach_score']:.1f}, success {r['success_rate']:.2f}"
+        + (f", first reach at step {r['first_reach_step_median']:.0f} (median), then "
+           f"{100 * r['held_fraction_mean']:.0f} % of the steps in the goal" if r["success_rate"] > 0 else "")
+        + f"; {r['steps_per_s']:.0f} steps/s"
     )
     return 0
 

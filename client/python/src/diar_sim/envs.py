@@ -126,18 +126,23 @@ def reference_score(maze: str, episodes: int = 100, seed: int = 0, policy: str =
     target cell changes, which never happens with the fixed goal: from episode 2 on it drives
     straight at the goal with its old waypoint index. ``replan=False`` reproduces that (it is how
     D4RL's ref_max_score was measured); ``replan=True`` plans afresh at every reset.
+
+    Beside D4RL's score the result gives the reference code's first-reach score (``horizon - k``
+    from the first rewarded step k, normalised the same way), the success rate, the median first
+    rewarded step and the mean held fraction (rewarded steps over the steps from the first reward
+    on), as ``diar-eval`` reports them for a served policy.
     """
     spec: MazeSpec = get_maze(maze)
     env = make_eval_env(maze, seed=seed)
     rng = np.random.default_rng([seed, 1])
     ctrl = WaypointController(spec, rng)
-    returns = []
+    returns, first_steps = [], []
     t0 = time.perf_counter()
     for _ in range(episodes):
         obs, _ = env.reset()
         if replan:
             ctrl.target_cell = None
-        ret, truncated = 0.0, False
+        ret, truncated, t, first = 0.0, False, 0, None
         while not truncated:
             if policy == "controller":
                 a, _ = ctrl.get_action(obs[:2], obs[2:], env.unwrapped.goal)
@@ -147,10 +152,15 @@ def reference_score(maze: str, episodes: int = 100, seed: int = 0, policy: str =
                 raise ValueError(f"unknown policy {policy!r}")
             obs, r, terminated, truncated, _ = env.step(a)
             assert not terminated
+            if r > 0 and first is None:
+                first = t
             ret += r
+            t += 1
         returns.append(ret)
+        first_steps.append(first)
     elapsed = time.perf_counter() - t0
     mean = float(np.mean(returns))
+    reached = [(k, r) for k, r in zip(first_steps, returns) if k is not None]
     return {
         "maze": spec.name,
         "env_id": spec.d4rl_env_id,
@@ -161,6 +171,12 @@ def reference_score(maze: str, episodes: int = 100, seed: int = 0, policy: str =
         "mean_return": mean,
         "std_return": float(np.std(returns)),
         "normalized_score": normalized_score(maze, mean),
+        "first_reach_score": normalized_score(maze, float(np.mean([spec.horizon - k if k is not None else 0.0
+                                                                  for k in first_steps]))),
+        "success_rate": len(reached) / episodes,
+        "first_reach_step_median": float(np.median([k for k, _ in reached])) if reached else None,
+        "held_fraction_mean": float(np.mean([r / (spec.horizon - k) for k, r in reached])) if reached else None,
+        "first_success_steps": first_steps,
         "ref_min_score": spec.ref_min_score,
         "ref_max_score": spec.ref_max_score,
         "returns": returns,
