@@ -137,16 +137,28 @@ def test_reference_score_runs():
     assert all(0 <= x <= 300 for x in r["returns"])
 
 
-def test_reference_score_reports_first_reach_and_hold_consistently():
-    """Re-planning at every reset, the data's controller reaches umaze's goal in every episode; its
-    first-reach credit (T - k) bounds its return (reward only from step k on), and the held
-    fraction is that return over T - k."""
+def test_reference_score_reports_first_reach_and_hold_consistently(monkeypatch):
+    """The data's controller, re-planning at every reset, made to reverse its action in alternate
+    40-step spells from step 150 of each episode on, so that it arrives, leaves and comes back:
+    it reaches umaze's goal in every episode; the first-reach credit (T - k) then exceeds its
+    return (reward only on the steps inside, from step k on), and the held fraction is that
+    return over T - k. (The plain controller never leaves, so its two scores coincide.)"""
+    arrive = WaypointController.get_action
+    calls = [0]
+
+    def leaving(self, pos, vel, goal):
+        a, info = arrive(self, pos, vel, goal)
+        t = calls[0] % get_maze("umaze").horizon
+        calls[0] += 1
+        return (-np.asarray(a) if t >= 150 and (t // 40) % 2 == 1 else a), info
+
+    monkeypatch.setattr(WaypointController, "get_action", leaving)
     r = reference_score("umaze", episodes=3, seed=0, replan=True)
     T = get_maze("umaze").horizon
     ks = r["first_success_steps"]
     assert r["success_rate"] == 1.0 and all(k is not None and 0 <= k < T for k in ks)
     assert r["first_reach_score"] == pytest.approx(normalized_score("umaze", float(np.mean([T - k for k in ks]))))
-    assert r["first_reach_score"] >= r["normalized_score"]
+    assert r["first_reach_score"] > r["normalized_score"] + 10 and r["held_fraction_mean"] < 0.9
     assert all(ret <= T - k for ret, k in zip(r["returns"], ks))
     assert r["held_fraction_mean"] == pytest.approx(np.mean([ret / (T - k) for ret, k in zip(r["returns"], ks)]))
     assert r["first_reach_step_median"] == pytest.approx(float(np.median(ks)))

@@ -130,19 +130,22 @@ def reference_score(maze: str, episodes: int = 100, seed: int = 0, policy: str =
     Beside D4RL's score the result gives the reference code's first-reach score (``horizon - k``
     from the first rewarded step k, normalised the same way), the success rate, the median first
     rewarded step and the mean held fraction (rewarded steps over the steps from the first reward
-    on), as ``diar-eval`` reports them for a served policy.
+    on), computed by ``diar-eval``'s own episode record and summary.
     """
+    from .evaluation.episodes import Episode
+    from .evaluation.scores import summarize
+
     spec: MazeSpec = get_maze(maze)
     env = make_eval_env(maze, seed=seed)
     rng = np.random.default_rng([seed, 1])
     ctrl = WaypointController(spec, rng)
-    returns, first_steps = [], []
+    records = []
     t0 = time.perf_counter()
-    for _ in range(episodes):
+    for i in range(episodes):
         obs, _ = env.reset()
         if replan:
             ctrl.target_cell = None
-        ret, truncated, t, first = 0.0, False, 0, None
+        ep, truncated = Episode(seed=seed, episode=i, env_seed=seed, server_seed=0), False
         while not truncated:
             if policy == "controller":
                 a, _ = ctrl.get_action(obs[:2], obs[2:], env.unwrapped.goal)
@@ -152,15 +155,12 @@ def reference_score(maze: str, episodes: int = 100, seed: int = 0, policy: str =
                 raise ValueError(f"unknown policy {policy!r}")
             obs, r, terminated, truncated, _ = env.step(a)
             assert not terminated
-            if r > 0 and first is None:
-                first = t
-            ret += r
-            t += 1
-        returns.append(ret)
-        first_steps.append(first)
+            ep.record(ep.steps, obs[:2], "none", float(r), keep_path=False)
+        records.append(ep.to_json(spec.name))
     elapsed = time.perf_counter() - t0
+    returns = [e["return"] for e in records]
     mean = float(np.mean(returns))
-    reached = [(k, r) for k, r in zip(first_steps, returns) if k is not None]
+    _, overall = summarize(spec.name, records)
     return {
         "maze": spec.name,
         "env_id": spec.d4rl_env_id,
@@ -171,12 +171,11 @@ def reference_score(maze: str, episodes: int = 100, seed: int = 0, policy: str =
         "mean_return": mean,
         "std_return": float(np.std(returns)),
         "normalized_score": normalized_score(maze, mean),
-        "first_reach_score": normalized_score(maze, float(np.mean([spec.horizon - k if k is not None else 0.0
-                                                                  for k in first_steps]))),
-        "success_rate": len(reached) / episodes,
-        "first_reach_step_median": float(np.median([k for k, _ in reached])) if reached else None,
-        "held_fraction_mean": float(np.mean([r / (spec.horizon - k) for k, r in reached])) if reached else None,
-        "first_success_steps": first_steps,
+        "first_reach_score": overall["first_reach_score_mean"],
+        "success_rate": overall["success_rate"],
+        "first_reach_step_median": overall["first_reach_step_median"],
+        "held_fraction_mean": overall["held_fraction_mean"],
+        "first_success_steps": [e["first_success_step"] for e in records],
         "ref_min_score": spec.ref_min_score,
         "ref_max_score": spec.ref_max_score,
         "returns": returns,
