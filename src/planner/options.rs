@@ -73,9 +73,7 @@ impl EpisodeOptions {
             ranker: p.ranker,
         }
     }
-}
 
-impl EpisodeOptions {
     /// Whether a plan with V(ŝ_{t+H}) `v_future`, made at a state of value `v_now`, is replaced by
     /// a climbed one: Q-ascent `when = stuck` and revaluation's test V(s_now) > V(ŝ_{t+H}) + margin
     /// holds (never when either value is unknown).
